@@ -1,0 +1,1 @@
+"""tcsr's workers: Celery tasks that run the solver on queued jobs."""

@@ -1,0 +1,49 @@
+"""The `tcsr` console script: one parser, subcommands contributed by each package.
+
+It lives in worker/ because worker is the one package allowed to import both
+solver/ and service/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import service.cli
+import solver
+import solver.cli
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full `tcsr` argument parser with every package's subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="tcsr",
+        description="Temporally consistent surface reconstruction of point-cloud sequences.",
+    )
+    parser.add_argument("--version", action="version", version=f"tcsr {solver.__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    solver.cli.add_commands(subparsers)
+    service.cli.add_commands(subparsers)
+    add_commands(subparsers)
+    return parser
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Register the worker's own subcommands (`tcsr worker`)."""
+    del subparsers  # `tcsr worker` arrives with the Celery app
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `tcsr` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return 0
+    return int(handler(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
