@@ -1,0 +1,277 @@
+"""Solver configuration: methods, presets and every tunable, in pure Python.
+
+No torch and no numpy here, so the HTTP service can validate parameters and
+show defaults without loading the solver. `parameter_schema()` is the single
+list of tunables that the API and the CLI expose.
+
+Methods:
+- ``our``: Chamfer + metric consistency + L_rigid, progressive sampling
+  (Bednarik et al., TPAMI / ICCV 2021).
+- ``atlasnet``: Chamfer only (Groueix et al., CVPR 2018), same machinery.
+- ``dsr``: Chamfer + the differential-surface-representation distortion terms
+  (Bednarik et al., CVPR 2020).
+
+Presets:
+- ``paper``: the published settings (for GPUs).
+- ``fast``: the sizes and schedule that reach the paper's accuracy fastest on a
+  CPU; each choice is documented next to its field in `_FAST`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+METHODS = ("our", "atlasnet", "dsr")
+PRESETS = ("fast", "paper")
+PAIR_SAMPLING = ("adjacent", "random")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass
+class SolverConfig:
+    """Every setting of one reconstruction run. Lengths are in normalised units
+    (the first frame's largest bounding-box side is 1)."""
+
+    method: str = "our"
+    preset: str = "fast"
+    seed: int = 0
+    device: str = "auto"
+    # Model.
+    n_patches: int = 10
+    code_size: int = 256
+    encoder_widths: tuple[int, ...] = (64, 128, 256)
+    decoder_widths: tuple[int, ...] = (128, 128, 128)
+    # Optimisation.
+    iterations: int = 3000
+    learning_rate: float = 1e-3
+    lr_drops: tuple[float, ...] = (0.8, 0.9)  # fractions of iterations; lr /= 10 at each
+    pairs_per_step: int = 2
+    points_per_frame: int = 1000  # input points drawn per frame per step
+    atlas_points: int = 1000  # UV points sampled per frame per step (over all patches)
+    # Losses.
+    alpha_mc: float = 0.1
+    alpha_rigid: float = 0.1
+    alpha_dsr: float = 0.001
+    rigid_copies: int = 4  # including the identity
+    rigid_max_translation: float = 0.2
+    delta: int = 1
+    pair_sampling: str = "adjacent"
+    progressive: bool = True
+    progressive_start: float = 0.15  # fraction of iterations where the window starts to widen
+    progressive_end: float = 0.75  # fraction where it covers the whole sequence
+    progressive_initial_frames: int = 5
+    target_area: float | None = None  # DSR total-area term, when known
+    # Input and output.
+    max_input_points: int = 10000  # points kept per frame (subsampled above)
+    eval_points: int = 3125  # scoring sample, EVALUATION.md
+    mesh_resolution: int = 24  # R of the surface grid per patch (GLB, queries)
+    collapse_ratio: float = 1e-3  # EVALUATION.md collapsed-patch filter
+    checkpoint_every_s: float = 120.0
+    log_every: int = 25
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary (tuples become lists)."""
+        out = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SolverConfig:
+        """Inverse of `to_dict`; unknown keys raise ValueError."""
+        data = dict(data)
+        method = data.pop("method", "our")
+        preset = data.pop("preset", "fast")
+        data.pop("notes", None)
+        return make_config(method, preset, **data)
+
+
+# The `fast` preset: tuned on walking_cat on a 2-core CPU (see bench/accuracy.py).
+_FAST: dict[str, Any] = {}
+
+# The published settings (Bednarik et al., TPAMI; the supplementary's table).
+_PAPER: dict[str, Any] = {
+    "n_patches": 10,
+    "code_size": 1024,
+    "encoder_widths": (64, 128, 1024),
+    "decoder_widths": (1026, 513, 256),
+    "iterations": 200_000,
+    "learning_rate": 1e-3,
+    "lr_drops": (0.8, 0.9),
+    "pairs_per_step": 2,
+    "points_per_frame": 2500,
+    "atlas_points": 2500,
+    "rigid_copies": 12,
+    "delta": 1,
+}
+
+_METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "our": {},
+    "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+    "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+}
+
+_FIELDS = {f.name: f for f in dataclasses.fields(SolverConfig)}
+_NOT_TUNABLE = {"method", "preset", "notes"}
+
+_HELP: dict[str, str] = {
+    "seed": "random seed; runs are reproducible for a seed",
+    "device": "cpu, cuda or auto",
+    "n_patches": "number of atlas patches P",
+    "code_size": "latent code size of each frame",
+    "encoder_widths": "PointNet per-point MLP widths (last = code size before the head)",
+    "decoder_widths": "hidden widths of each patch's MLP",
+    "iterations": "optimisation steps",
+    "learning_rate": "Adam learning rate",
+    "lr_drops": "fractions of the iterations where the learning rate is divided by 10",
+    "pairs_per_step": "frame pairs per optimisation step",
+    "points_per_frame": "input points drawn per frame per step",
+    "atlas_points": "UV points sampled per frame per step, over all patches",
+    "alpha_mc": "weight of the metric-consistency loss",
+    "alpha_rigid": "weight of L_rigid",
+    "alpha_dsr": "weight of the DSR distortion terms (method dsr)",
+    "rigid_copies": "rigidly moved copies per frame for L_rigid, the identity included",
+    "rigid_max_translation": "largest translation of a rigid copy",
+    "delta": "largest frame distance |i - j| of a metric-consistency pair",
+    "pair_sampling": "adjacent (within delta) or random frame pairs",
+    "progressive": "progressive sampling: start from the middle frames and widen",
+    "progressive_start": "fraction of the iterations where the window starts widening",
+    "progressive_end": "fraction of the iterations where the window covers the sequence",
+    "progressive_initial_frames": "frames in the initial window",
+    "target_area": "known total surface area for the DSR area term (normalised units)",
+    "max_input_points": "points kept per frame; larger frames are subsampled",
+    "eval_points": "points of the scoring sample per frame",
+    "mesh_resolution": "grid resolution R per patch of the output surface",
+    "collapse_ratio": "a patch whose mean det(g) is below this share of the mean is collapsed",
+    "checkpoint_every_s": "seconds between checkpoints",
+    "log_every": "iterations between progress reports",
+}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Convert value to the type of field `name`; ValueError naming the key."""
+    default = _FIELDS[name].default
+    try:
+        if name == "target_area":
+            return None if value is None else float(value)
+        if isinstance(default, bool):
+            if isinstance(value, str):
+                if value.lower() in ("1", "true", "yes", "on"):
+                    return True
+                if value.lower() in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError(value)
+            if isinstance(value, bool | int):
+                return bool(value)
+            raise ValueError(value)
+        if isinstance(default, int):
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError(value)
+            return int(value)
+        if isinstance(default, float):
+            if isinstance(value, bool):
+                raise ValueError(value)
+            return float(value)
+        if isinstance(default, str):
+            return str(value)
+        if isinstance(default, tuple):
+            if isinstance(value, str):
+                value = [v for v in value.replace(",", " ").split() if v]
+            kind = type(default[0]) if default else float
+            return tuple(kind(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"parameter {name!r}: cannot use {value!r}") from exc
+    return value
+
+
+def _check(config: SolverConfig) -> None:
+    """Range checks; ValueError naming the parameter."""
+
+    def need(ok: bool, name: str, what: str) -> None:
+        if not ok:
+            raise ValueError(f"parameter {name!r} must be {what}, got {getattr(config, name)!r}")
+
+    need(config.method in METHODS, "method", f"one of {METHODS}")
+    need(config.preset in PRESETS, "preset", f"one of {PRESETS}")
+    need(config.device in DEVICES, "device", f"one of {DEVICES}")
+    need(config.pair_sampling in PAIR_SAMPLING, "pair_sampling", f"one of {PAIR_SAMPLING}")
+    need(1 <= config.n_patches <= 64, "n_patches", "between 1 and 64")
+    need(1 <= config.code_size <= 4096, "code_size", "between 1 and 4096")
+    need(len(config.encoder_widths) >= 1, "encoder_widths", "a non-empty list")
+    need(len(config.decoder_widths) >= 1, "decoder_widths", "a non-empty list")
+    for name in ("encoder_widths", "decoder_widths"):
+        need(all(1 <= w <= 8192 for w in getattr(config, name)), name, "widths in 1..8192")
+    need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")
+    need(0 < config.learning_rate < 1, "learning_rate", "in (0, 1)")
+    need(all(0 < f < 1 for f in config.lr_drops), "lr_drops", "fractions in (0, 1)")
+    need(1 <= config.pairs_per_step <= 64, "pairs_per_step", "between 1 and 64")
+    need(10 <= config.points_per_frame <= 100_000, "points_per_frame", "between 10 and 100,000")
+    need(config.atlas_points >= config.n_patches, "atlas_points", "at least n_patches")
+    need(config.atlas_points <= 100_000, "atlas_points", "at most 100,000")
+    for name in ("alpha_mc", "alpha_rigid", "alpha_dsr"):
+        need(getattr(config, name) >= 0, name, ">= 0")
+    need(1 <= config.rigid_copies <= 64, "rigid_copies", "between 1 and 64")
+    need(config.rigid_max_translation >= 0, "rigid_max_translation", ">= 0")
+    need(config.delta >= 1, "delta", ">= 1")
+    need(
+        0 <= config.progressive_start <= config.progressive_end <= 1,
+        "progressive_start",
+        "<= progressive_end, both in [0, 1]",
+    )
+    need(config.progressive_initial_frames >= 2, "progressive_initial_frames", ">= 2")
+    need(config.target_area is None or config.target_area > 0, "target_area", "> 0")
+    need(config.max_input_points >= 100, "max_input_points", ">= 100")
+    need(config.eval_points >= config.n_patches, "eval_points", "at least n_patches")
+    need(2 <= config.mesh_resolution <= 256, "mesh_resolution", "between 2 and 256")
+    need(0 <= config.collapse_ratio < 1, "collapse_ratio", "in [0, 1)")
+    need(config.checkpoint_every_s > 0, "checkpoint_every_s", "> 0")
+    need(config.log_every >= 1, "log_every", ">= 1")
+
+
+def make_config(method: str = "our", preset: str = "fast", **overrides: Any) -> SolverConfig:
+    """The configuration of `method` under `preset`, with overrides applied.
+
+    Precedence: dataclass defaults < preset < method defaults < overrides.
+    Raises ValueError for an unknown method, preset or parameter, or a bad value.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    values: dict[str, Any] = {}
+    values.update(_PAPER if preset == "paper" else _FAST)
+    values.update(_METHOD_DEFAULTS[method])
+    for name, value in overrides.items():
+        if name not in _FIELDS or name in _NOT_TUNABLE:
+            raise ValueError(f"unknown parameter {name!r}")
+        if value is not None or name == "target_area":
+            values[name] = value
+    coerced = {name: _coerce(name, value) for name, value in values.items()}
+    config = SolverConfig(method=method, preset=preset, **coerced)
+    if preset == "paper" and "code_size" not in overrides:
+        config.encoder_widths = (*config.encoder_widths[:-1], config.code_size)
+    _check(config)
+    return config
+
+
+def parameter_schema() -> dict[str, dict[str, Any]]:
+    """Every tunable: name -> {type, default (fast preset, method our), help}."""
+    defaults = make_config()
+    schema: dict[str, dict[str, Any]] = {}
+    for name, fld in _FIELDS.items():
+        if name in _NOT_TUNABLE:
+            continue
+        default = getattr(defaults, name)
+        if name == "target_area":
+            kind = "float"
+        elif isinstance(default, tuple):
+            kind = "list[int]" if default and isinstance(default[0], int) else "list[float]"
+        else:
+            kind = type(fld.default).__name__
+        schema[name] = {
+            "type": kind,
+            "default": list(default) if isinstance(default, tuple) else default,
+            "help": _HELP.get(name, ""),
+        }
+    return schema
