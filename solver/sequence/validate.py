@@ -38,8 +38,16 @@ class SequenceLimits:
     max_file_bytes: int = 512 * 1024**2
 
     def __post_init__(self) -> None:
-        for name in ("min_frames", "max_frames", "min_points", "max_points", "working_points",
-                     "zip_max_members", "zip_max_uncompressed_bytes", "max_file_bytes"):
+        for name in (
+            "min_frames",
+            "max_frames",
+            "min_points",
+            "max_points",
+            "working_points",
+            "zip_max_members",
+            "zip_max_uncompressed_bytes",
+            "max_file_bytes",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"SequenceLimits.{name} must be a positive integer, got {value!r}")
@@ -59,7 +67,10 @@ def frame_label(k: int, names: Sequence[str] | None, source: str) -> str:
 
 
 def validate_frame(
-    points: object, k: int, limits: SequenceLimits, source: str = "input",
+    points: object,
+    k: int,
+    limits: SequenceLimits,
+    source: str = "input",
     names: Sequence[str] | None = None,
 ) -> np.ndarray:
     """Check one frame and return it as a C-contiguous float32 (N, 3) array."""
