@@ -1,0 +1,49 @@
+// Entry point: a hash router over the three pages, and the service's /info in the header.
+
+import { api } from "./api.js";
+import { renderJob } from "./job.js";
+import { renderJobs } from "./jobs.js";
+import { renderSubmit } from "./submit.js";
+import { esc, showMessage } from "./ui.js";
+import { renderView } from "./view.js";
+
+window.tcsrApp = { messages: [], info: null, route: null };
+let cleanup = null;
+let infoPromise = null;
+
+function loadInfo() {
+  infoPromise ??= api("info").then((info) => {
+    window.tcsrApp.info = info;
+    const bits = [info.version && `tcsr ${info.version}`, info.device && `device ${typeof info.device === "string" ? info.device : info.device.name || info.device.type || ""}`,
+      Number.isFinite(info.queue_length) && `${info.queue_length} queued`];
+    document.getElementById("server-info").innerHTML = esc(bits.filter(Boolean).join(" · "));
+    return info;
+  }).catch((err) => {
+    showMessage(err.message);
+    infoPromise = null;
+    return null;
+  });
+  return infoPromise;
+}
+
+async function route() {
+  if (cleanup) { try { cleanup(); } catch { /* page already gone */ } cleanup = null; }
+  const root = document.getElementById("app");
+  const hash = location.hash.replace(/^#/, "") || "/";
+  window.tcsrApp.route = hash;
+  document.querySelectorAll("header nav a").forEach((a) => a.classList.toggle("active", a.getAttribute("href") === `#${hash}`));
+  const m = /^\/jobs\/([^/]+)$/.exec(hash);
+  if (m) cleanup = renderJob(root, decodeURIComponent(m[1]));
+  else if (hash === "/jobs") cleanup = renderJobs(root);
+  else if (hash === "/view") cleanup = renderView(root);
+  else {
+    root.innerHTML = "";
+    const info = await loadInfo();
+    await renderSubmit(root, info);
+  }
+}
+
+window.addEventListener("hashchange", route);
+window.addEventListener("unhandledrejection", (e) => showMessage(`Unexpected problem: ${e.reason?.message || e.reason}`));
+loadInfo();
+route();
