@@ -38,6 +38,15 @@ if [ -f web/package.json ]; then
   fi
 fi
 
+# Khronos glTF validator (npm gltf-validator) for tests/test_gltf.py.
+if [ -f tests/gltf_validator/package.json ]; then
+  if [ ! -d tests/gltf_validator/node_modules ] \
+      || [ tests/gltf_validator/package-lock.json -nt tests/gltf_validator/node_modules ]; then
+    echo "[setup] installing the glTF validator (npm ci)"
+    (cd tests/gltf_validator && npm ci --no-audit --no-fund --loglevel=error)
+  fi
+fi
+
 # Browser tests drive Debian's chromium through playwright (no browser download).
 if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
   echo "[setup] installing Debian's chromium for the browser tests"
