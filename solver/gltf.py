@@ -25,7 +25,9 @@ Mesh layout (both files; `grid_mesh` builds it)
   TEXCOORD_1 VEC2 float32, the raw atlas coordinates (u, v) in [0, 1], for
              "colour by correspondence" (e.g. rgb = (u, v, 0.5)).
   _PATCH     SCALAR float32, the patch index p (exact integers), for "colour by
-             patch". three.js's GLTFLoader names it `geometry.attributes._patch`.
+             patch".
+  three.js's GLTFLoader (r170) names them `geometry.attributes.position`,
+  `normal`, `uv` (TEXCOORD_0), `uv1` (TEXCOORD_1) and `_patch`.
 - Texture atlas: patches are tiles of one square 1024 x 1024 PNG. With
   n = ceil(sqrt(P)) columns, patch p is the tile at column p % n, row p // n
   (row 0 at the image top; glTF texture coordinates start at the top-left),
@@ -406,7 +408,7 @@ def _document(w: _GlbWriter, primitive: dict, n_patches: int, res: int,
         "scene": 0,
         "scenes": [{"name": name, "nodes": [0]}],
         "nodes": [{"name": name, "mesh": 0}],
-        "meshes": [{"name": name, "primitives": [primitive],
+        "meshes": [{"name": "atlas", "primitives": [primitive],
                     "extras": {**mesh_extras, "tcsr": tcsr}}],
         "materials": [{
             "name": "checker_atlas",

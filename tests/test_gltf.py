@@ -412,3 +412,62 @@ def test_bad_interpolation() -> None:
     grid, uv_axis, ok = _ok_inputs()
     with pytest.raises(ValueError, match="interpolation"):
         animation_glb(grid, uv_axis, ok, interpolation="CUBICSPLINE")
+
+
+# ---------------------------------------------------------------------------
+# three.js's GLTFLoader (from web/node_modules, installed by scripts/setup.sh)
+
+
+def run_three(path: Path, times: list[float]) -> dict:
+    """Load a GLB with three.js's GLTFLoader in node and play it at the given times."""
+    node = shutil.which("node")
+    three = ROOT / "web" / "node_modules" / "three"
+    require(node is not None, "node is not installed (needed to load GLBs with three.js)")
+    require((three / "examples" / "jsm" / "loaders" / "GLTFLoader.js").is_file(),
+            "three.js is not installed in web/node_modules (run scripts/setup.sh)")
+    proc = subprocess.run([node, str(VALIDATOR_DIR / "three_check.mjs"), str(three), str(path),
+                           *map(str, times)], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 0, f"three.js could not load {path.name}: {proc.stderr[-2000:]}"
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.parametrize("interpolation", ["STEP", "LINEAR"])
+def test_three_gltfloader_plays_100_morph_targets(tmp_path: Path, interpolation: str) -> None:
+    n_frames, fps = 100, 10.0
+    grid, uv_axis, ok = sphere_patches(n_frames, 4)
+    path = tmp_path / "animation.glb"
+    path.write_bytes(animation_glb(grid, uv_axis, ok, fps=fps, interpolation=interpolation))
+    frames = [0, 1, 37, 98, 99]
+    mid = [(k + 0.5) / fps for k in frames]
+    out = run_three(path, [*mid, 0.3 / fps])
+    assert out["meshCount"] == 1 and out["vertexCount"] == 6 * 16
+    assert out["attributes"] == ["_patch", "normal", "position", "uv", "uv1"]
+    assert out["morphPositionCount"] == n_frames and out["morphNormalCount"] == n_frames
+    assert out["morphTargetsRelative"] is True and out["dictionarySize"] == n_frames
+    assert out["influences"] == [1.0] + [0.0] * (n_frames - 1)
+    assert out["userData"]["tcsr"]["frames"] == n_frames and out["doubleSided"]
+    (clip,) = out["animations"]
+    (track,) = clip["tracks"]
+    assert track["name"].endswith(".morphTargetInfluences")
+    assert track["discrete"] == (interpolation == "STEP")
+    played = [np.array(p["influences"]) for p in out["played"]]
+    if interpolation == "STEP":
+        assert clip["duration"] == pytest.approx(n_frames / fps)
+        for k, weights in zip(frames, played, strict=False):
+            assert np.argmax(weights) == k and weights[k] == 1 and weights.sum() == 1
+    else:
+        assert clip["duration"] == pytest.approx((n_frames - 1) / fps)
+        for k, weights in zip(frames[:-1], played, strict=False):  # halfway to frame k + 1
+            np.testing.assert_allclose(weights[k:k + 2], [0.5, 0.5], atol=1e-5)
+            assert weights.sum() == pytest.approx(1.0)
+        np.testing.assert_allclose(played[-1][:2], [0.7, 0.3], atol=1e-5)
+
+
+def test_three_gltfloader_reads_frame_glb(tmp_path: Path) -> None:
+    grid, uv_axis, ok = sphere_patches(1, 4)
+    path = tmp_path / "frame.glb"
+    path.write_bytes(frame_glb(grid[0], uv_axis, ok))
+    out = run_three(path, [])
+    assert out["vertexCount"] == 6 * 16 and out["morphPositionCount"] == 0
+    assert out["animations"] == [] and out["userData"]["tcsr"]["patch_ok"] == ok.tolist()
