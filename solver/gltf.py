@@ -43,7 +43,7 @@ Mesh layout (both files; `grid_mesh` builds it)
   "patch_ok": [...], "patch_colors": [[r, g, b], ...] (sRGB in 0..1, the
   colours of the tiles, for colour-by-patch), "atlas_columns": n,
   "atlas_margin": m, "texture_size": 1024, "checks": 8}; the animated file adds
-  "frames": T and "fps". three.js copies mesh extras into `mesh.userData`, so
+  "frames": T, "fps" and "interpolation". three.js copies mesh extras into `mesh.userData`, so
   the viewer reads `mesh.userData.tcsr`.
 
 Animated file (`animation_glb`)
@@ -82,8 +82,11 @@ The GLB container is written here (`_GlbWriter`, a few lines) rather than with
 pygltflib: plain JSON dicts are shorter than pygltflib's dataclass tree, we
 control the 4-byte alignment of every buffer view and chunk exactly, and the
 tests read the files back with pygltflib, trimesh and the Khronos validator,
-which is an independent check of the writer. The PNG is likewise written with
-zlib (no image library is a dependency of the project).
+which is an independent check of the writer (tests/test_gltf.py also loads
+and plays them with three.js's GLTFLoader and AnimationMixer in node; Blender
+import is not tested here, it relies on the validator-clean core glTF only).
+The PNG is likewise written with zlib (no image library is a dependency of
+the project).
 """
 
 from __future__ import annotations
