@@ -296,7 +296,7 @@ def _npz_frames(name: str, d: np.lib.npyio.NpzFile) -> tuple[list[np.ndarray], l
         arr = get("points")
         if arr.ndim != 3:
             raise SequenceError(f"{name}: 'points' must have shape (T, N, 3), got {arr.shape}")
-        return list(arr), [f"{name}:points[{k}]" for k in range(len(arr))]
+        return list(arr), [f"points[{k}]" for k in range(len(arr))]
     frame_keys = [k for k in keys if re.fullmatch(r"points_\d+", k)] or keys
     if not frame_keys:
         raise SequenceError(f"{name}: empty NPZ (no arrays)")
@@ -357,7 +357,7 @@ def _mesh_sequence(
         if len(names) != t:
             raise SequenceError(f"{name}: {len(names)} frame_names for {t} frames")
     else:
-        names = [f"{name}:frame {k}" for k in range(t)]
+        names = [f"frame {k}" for k in range(t)]
     if options.mesh_points == "surface":
         n = options.surface_points or limits.working_points
         frames = sample_mesh_sequence(vertices, faces, n, seed=options.seed)
@@ -391,7 +391,7 @@ def load_npy_sequence(
             f"{name}: a sequence NPY must have shape (T, N, 3), got {arr.shape}"
             + ("; an (N, 3) array is a single frame" if arr.ndim == 2 else "")
         )
-    names = [f"{name}[{k}]" for k in range(len(arr))]
+    names = [f"{Path(name).name}[{k}]" for k in range(len(arr))]
     return _finish(list(arr), names, name, "npy", limits, options, [])
 
 
@@ -439,7 +439,8 @@ def load_sequence_from_files(
         name, src = norm[0]
         kind = SEQUENCE_FORMATS.get(Path(name).suffix.lower())
         if kind is not None:
-            _check_size(name, src, limits) if kind != "zip" else None
+            if kind != "zip":  # a zip's members are checked one by one instead
+                _check_size(name, src, limits)
             label = source if source != "upload" else name
             if kind == "zip":
                 if not isinstance(src, bytes | bytearray):
@@ -448,9 +449,7 @@ def load_sequence_from_files(
                 return load_zip(src, limits, options, label)
             if kind == "npz":
                 return load_npz(label, src, limits, options)
-            arr_ndim = load_npy_array(name, src).ndim
-            if arr_ndim == 3:
-                return load_npy_sequence(label, src, limits, options)
+            return load_npy_sequence(label, src, limits, options)
     else:
         seq = [n for n, _ in norm if Path(n).suffix.lower() in (".zip", ".npz")]
         if seq:

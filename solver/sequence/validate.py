@@ -112,7 +112,8 @@ def validate_frame(
                 f"{where}: {int(bad.sum())} point(s) with {' and '.join(kinds)} coordinates "
                 f"(first at row {int(np.argmax(bad))})"
             )
-    out = np.ascontiguousarray(arr, dtype=np.float32)
+    with np.errstate(over="ignore"):
+        out = np.ascontiguousarray(arr, dtype=np.float32)
     if not np.isfinite(out).all():
         raise SequenceError(f"{where}: coordinates too large for float32 (overflow to infinity)")
     extent = out.max(axis=0) - out.min(axis=0)
