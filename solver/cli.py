@@ -50,4 +50,8 @@ def _run_sample(args: argparse.Namespace) -> int:
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     """Register the solver's subcommands on the `tcsr` parser."""
+    from solver.commands import add_evaluate_command, add_reconstruct_command
+
+    add_reconstruct_command(subparsers)
+    add_evaluate_command(subparsers)
     add_sample_command(subparsers)

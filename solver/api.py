@@ -1,0 +1,182 @@
+"""Run a reconstruction end to end: validate, optimise, sample, write outputs.
+
+The output folder's layout is documented in docs/CONTRACTS.md; everything but
+the checkpoint is numpy or JSON, readable without torch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import solver
+from solver.config import SolverConfig
+from solver.correspondence import CorrespondenceMaps
+from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device
+from solver.reconstruction import Reconstruction
+from solver.sequence import validate_frames
+
+__all__ = ["Cancelled", "Progress", "run_reconstruction"]
+
+OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
+
+
+@dataclass
+class Progress:
+    """A progress report. fraction is 0..1 of the whole run and never decreases."""
+
+    stage: str  # preparing, optimising, sampling, writing, done
+    iteration: int
+    total: int
+    fraction: float
+    losses: dict[str, float] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    eta_s: float | None = None
+
+
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """write(tmp) then rename onto path: a crash leaves no half file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _save_npz(path: Path, **arrays: np.ndarray) -> None:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+
+    _atomic_write(path, write)
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+
+
+def run_reconstruction(
+    frames: list[np.ndarray],
+    config: SolverConfig,
+    outdir: Path | str,
+    *,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    resume: bool = False,
+    device: str | None = None,
+) -> dict:
+    """Reconstruct a sequence and write its outputs to `outdir`.
+
+    Args:
+        frames: T arrays (N_k, 3), user coordinates.
+        config: from solver.config.make_config.
+        outdir: created if missing.
+        progress: called with `Progress` every config.log_every iterations.
+        should_stop: checked between steps; True writes a checkpoint and
+            raises Cancelled.
+        resume: continue from outdir/checkpoint.pt when it exists.
+        device: overrides config.device.
+    Returns:
+        The report (also written to outdir/report.json).
+    Raises:
+        SequenceError: bad input, before any optimisation.
+        Cancelled: should_stop returned True.
+    """
+    started = time.monotonic()
+    frames = validate_frames(frames)
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    dev = resolve_device(device or config.device)
+    _seed_everything(config.seed)
+    notes: list[str] = []
+    rng = np.random.default_rng(config.seed)
+    kept = []
+    for k, frame in enumerate(frames):
+        if len(frame) > config.max_input_points:
+            idx = np.sort(rng.choice(len(frame), config.max_input_points, replace=False))
+            frame = frame[idx]
+            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
+        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
+    frames = kept
+    normalised, centre, scale = normalise_frames(frames)
+
+    def report_progress(stage: str, iteration: int, fraction: float, losses=None, eta=None):
+        if progress is not None:
+            progress(Progress(stage, iteration, config.iterations, min(fraction, 1.0),
+                              losses or {}, time.monotonic() - started, eta))
+
+    report_progress("preparing", 0, 0.0)
+    trainer = Trainer(normalised, config, dev)
+    checkpoint = outdir / "checkpoint.pt"
+    if resume and checkpoint.exists():
+        trainer.load(checkpoint)
+        notes.append(f"resumed from iteration {trainer.state.iteration}")
+    resumed_at = trainer.state.iteration
+    resume_clock = time.monotonic()
+
+    def on_log(iteration: int, losses: dict[str, float], elapsed: float) -> None:
+        done = iteration - resumed_at
+        rate = (time.monotonic() - resume_clock) / max(done, 1)
+        eta = rate * (config.iterations - iteration)
+        report_progress("optimising", iteration,
+                        OPTIMISING_SHARE * iteration / config.iterations, losses, eta)
+
+    _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
+    state = trainer.run(on_log=on_log, should_stop=should_stop, checkpoint_path=checkpoint)
+    trainer.save(checkpoint)
+
+    report_progress("sampling", state.iteration, OPTIMISING_SHARE)
+    recon = Reconstruction(trainer.model, normalised, centre, scale, config, dev)
+    patch_ok = recon.patch_ok()
+    if not patch_ok.all():
+        notes.append(f"collapsed patches dropped: {np.flatnonzero(~patch_ok).tolist()}")
+    points, uv, patch = recon.scoring_sample(patch_ok)
+    grid, uv_axis = recon.surface_grid()
+    maps = CorrespondenceMaps.from_frames(
+        [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
+    )
+
+    report_progress("writing", state.iteration, OPTIMISING_SHARE + 0.04)
+    _save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
+    _save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
+    _atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
+    report = {
+        "tcsr_version": solver.__version__,
+        "method": config.method,
+        "preset": config.preset,
+        "seed": config.seed,
+        "config": config.to_dict(),
+        "device": str(dev),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "host": platform.node(),
+        "frames": len(frames),
+        "points_per_frame": [len(f) for f in frames],
+        "iterations": state.iteration,
+        "optimisation_s": round(state.elapsed_s, 3),
+        "wall_s": round(time.monotonic() - started, 3),
+        "normalisation": {"centre": centre.tolist(), "scale": scale},
+        "patch_ok": patch_ok.tolist(),
+        "history": state.history,
+        "notes": notes,
+    }
+
+    def write_report(tmp: Path) -> None:
+        tmp.write_text(json.dumps(report, indent=1))
+
+    _atomic_write(outdir / "report.json", write_report)
+    report_progress("done", state.iteration, 1.0)
+    return report

@@ -1,0 +1,80 @@
+"""Losses of the atlas methods. Shapes as in solver.model; squared lengths in
+normalised units."""
+
+from __future__ import annotations
+
+import torch
+
+
+def chamfer(
+    predicted: torch.Tensor, target: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric Chamfer distance with squared distances, per frame.
+
+    Args:
+        predicted: (B, M, 3) atlas samples.
+        target: (B, N, 3) input points.
+    Returns:
+        loss (B,) = mean_m min_n |p_m - t_n|^2 + mean_n min_m |p_m - t_n|^2,
+        and nearest (B, M) int64: index of the target point nearest to each p_m.
+    """
+    if predicted.ndim != 3 or target.ndim != 3 or predicted.shape[0] != target.shape[0]:
+        raise ValueError(f"need (B, M, 3) and (B, N, 3), got {predicted.shape}, {target.shape}")
+    # |p|^2 + |t|^2 - 2 p.t, clamped: cheaper than cdist's sqrt and exact enough.
+    sq = (
+        predicted.pow(2).sum(-1, keepdim=True)
+        + target.pow(2).sum(-1).unsqueeze(1)
+        - 2.0 * torch.bmm(predicted, target.transpose(1, 2))
+    ).clamp_min(0.0)
+    to_target, nearest = sq.min(dim=2)
+    to_predicted = sq.min(dim=1).values
+    return to_target.mean(dim=1) + to_predicted.mean(dim=1), nearest
+
+
+def metric_tensor(jacobian: torch.Tensor) -> torch.Tensor:
+    """g = J^T J. jacobian (..., 3, 2) -> (..., 3): the entries (E, F, G)."""
+    ju, jv = jacobian[..., 0], jacobian[..., 1]
+    return torch.stack([(ju * ju).sum(-1), (ju * jv).sum(-1), (jv * jv).sum(-1)], dim=-1)
+
+
+def metric_consistency(efg_a: torch.Tensor, efg_b: torch.Tensor) -> torch.Tensor:
+    """Mean squared Frobenius norm of g_a - g_b over UV points (F counts twice).
+
+    efg_a, efg_b: (K, P, n, 3) metrics of the two frames of K pairs at the same
+    UV points. Returns a scalar.
+    """
+    diff = efg_a - efg_b
+    frob = diff[..., 0] ** 2 + 2.0 * diff[..., 1] ** 2 + diff[..., 2] ** 2
+    return frob.mean()
+
+
+def determinant(efg: torch.Tensor) -> torch.Tensor:
+    """det g = EG - F^2. efg (..., 3) -> (...)."""
+    return efg[..., 0] * efg[..., 2] - efg[..., 1] ** 2
+
+
+def dsr_distortion(efg: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """The DSR distortion terms (Bednarik et al., CVPR 2020), a scalar.
+
+    Per frame and patch: the deviation of E and G from their means over the
+    patch's UV points, and F^2, each divided by det g. efg: (B, P, n, 3).
+    """
+    det = determinant(efg).clamp_min(eps)
+    e, f, g = efg.unbind(-1)
+    e_dev = (e - e.mean(dim=2, keepdim=True)) ** 2
+    g_dev = (g - g.mean(dim=2, keepdim=True)) ** 2
+    return ((e_dev + g_dev + f**2) / det).mean()
+
+
+def total_area(efg: torch.Tensor) -> torch.Tensor:
+    """Surface area of each frame's atlas (B,): sum over patches of the mean of
+    sqrt(det g) over the unit square. efg: (B, P, n, 3)."""
+    return determinant(efg).clamp_min(0).sqrt().mean(dim=2).sum(dim=1)
+
+
+def rigid_target_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean squared distance between atlas points and their rigid targets.
+
+    predicted, target: (..., 3); target carries no gradient.
+    """
+    return (predicted - target.detach()).pow(2).sum(-1).mean()

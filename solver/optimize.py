@@ -1,0 +1,271 @@
+"""The optimisation loop of the atlas methods (our, atlasnet, dsr).
+
+The sequence is normalised (first frame's centroid to the origin, its largest
+bounding-box side to 1) before training; `solver.reconstruction` undoes it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from solver.config import SolverConfig
+from solver.losses import (
+    chamfer,
+    dsr_distortion,
+    metric_consistency,
+    metric_tensor,
+    rigid_target_loss,
+    total_area,
+)
+from solver.model import AtlasModel
+from solver.rigid import random_rigid
+from solver.schedule import FrameSampler
+
+
+class Cancelled(Exception):
+    """The run was stopped by its should_stop callback (a checkpoint was written)."""
+
+
+@dataclass
+class StepLosses:
+    """Losses of one step, scalars in normalised units (squared lengths)."""
+
+    total: float
+    chamfer: float
+    metric: float = 0.0
+    rigid: float = 0.0
+    dsr: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class TrainingState:
+    """What a checkpoint holds besides the model and optimiser."""
+
+    iteration: int = 0
+    elapsed_s: float = 0.0
+    history: list[dict] = field(default_factory=list)
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' -> cuda when available, else cpu."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' requested but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def normalise_frames(
+    frames: list[np.ndarray],
+) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """Frames (N_k, 3) -> normalised float32 frames, centre (3,), scale."""
+    first = np.asarray(frames[0], dtype=np.float64)
+    centre = first.mean(axis=0)
+    scale = float((first.max(axis=0) - first.min(axis=0)).max())
+    out = [((np.asarray(f, np.float64) - centre) / scale).astype(np.float32) for f in frames]
+    return out, centre, scale
+
+
+def build_model(config: SolverConfig) -> AtlasModel:
+    return AtlasModel(
+        config.n_patches, config.code_size, config.encoder_widths, config.decoder_widths
+    )
+
+
+class Trainer:
+    """Optimises one atlas model on one normalised sequence.
+
+    Args:
+        frames: T normalised float32 arrays (N_k, 3).
+        config: the run's configuration.
+        device: where to compute.
+    """
+
+    def __init__(self, frames: list[np.ndarray], config: SolverConfig, device: torch.device):
+        self.config = config
+        self.device = device
+        torch.manual_seed(config.seed)
+        self.model = build_model(config).to(device)
+        self.optimiser = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.frames = [torch.from_numpy(f).to(device) for f in frames]
+        self.sampler = FrameSampler(
+            len(frames),
+            delta=config.delta,
+            mode=config.pair_sampling,
+            progressive=config.progressive,
+            initial=config.progressive_initial_frames,
+            start=config.progressive_start,
+            end=config.progressive_end,
+        )
+        self.rng = np.random.default_rng(config.seed)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.state = TrainingState()
+
+    # -- one step -----------------------------------------------------------
+    def learning_rate(self, iteration: int) -> float:
+        drops = sum(iteration >= f * self.config.iterations for f in self.config.lr_drops)
+        return self.config.learning_rate * 0.1**drops
+
+    def draw_points(self, frame_ids: np.ndarray) -> torch.Tensor:
+        """(B, N, 3) random input points of the given frames (with replacement
+        only where a frame has fewer than points_per_frame)."""
+        n = self.config.points_per_frame
+        out = []
+        for k in frame_ids:
+            cloud = self.frames[int(k)]
+            if cloud.shape[0] >= n:
+                idx = torch.randperm(cloud.shape[0], generator=self.generator)[:n]
+            else:
+                idx = torch.randint(cloud.shape[0], (n,), generator=self.generator)
+            out.append(cloud[idx.to(self.device)])
+        return torch.stack(out)
+
+    def step(self) -> StepLosses:
+        """One optimisation step; returns its losses."""
+        cfg = self.config
+        progress = self.state.iteration / max(cfg.iterations, 1)
+        pairs = self.sampler.pairs(progress, cfg.pairs_per_step, self.rng)
+        frame_ids = pairs.reshape(-1)  # i0, j0, i1, j1, ...
+        points = self.draw_points(frame_ids)  # (B, N, 3)
+        batch = points.shape[0]
+        per_patch = max(cfg.atlas_points // cfg.n_patches, 1)
+        uv = torch.rand(cfg.n_patches, per_patch, 2, generator=self.generator).to(self.device)
+
+        use_rigid = cfg.alpha_rigid > 0 and cfg.rigid_copies > 1
+        need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
+        codes = self.model.encoder(points)
+        surface, jac = self.model.decoder(uv, codes, jacobian=need_metric)
+        flat = surface.reshape(batch, -1, 3)
+        cd_per_frame, nearest = chamfer(flat, points)
+        loss_cd = cd_per_frame.mean()
+        total = loss_cd
+        losses = {"chamfer": loss_cd}
+        if need_metric:
+            efg = metric_tensor(jac)  # (B, P, n, 3)
+            if cfg.alpha_mc > 0:
+                loss_mc = metric_consistency(efg[0::2], efg[1::2])
+                total = total + cfg.alpha_mc * loss_mc
+                losses["metric"] = loss_mc
+            if cfg.method == "dsr":
+                loss_dsr = dsr_distortion(efg)
+                if cfg.target_area is not None:
+                    loss_dsr = loss_dsr + ((total_area(efg) - cfg.target_area) ** 2).mean()
+                total = total + cfg.alpha_dsr * loss_dsr
+                losses["dsr"] = loss_dsr
+        if use_rigid:
+            copies = cfg.rigid_copies - 1
+            rot, trans = random_rigid(
+                batch * copies, cfg.rigid_max_translation, self.generator, self.device
+            )
+            rot = rot.view(batch, copies, 3, 3)
+            trans = trans.view(batch, copies, 1, 3)
+            moved = torch.einsum("bnj,bokj->bonk", points, rot) + trans  # (B, O, N, 3)
+            moved_codes = self.model.encoder(moved.reshape(batch * copies, -1, 3))
+            moved_surface, _ = self.model.decoder(uv, moved_codes)
+            moved_surface = moved_surface.view(batch, copies, -1, 3)
+            anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
+            target = torch.einsum("bmj,bokj->bomk", anchor.detach(), rot) + trans
+            loss_rigid = rigid_target_loss(moved_surface, target)
+            total = total + cfg.alpha_rigid * loss_rigid
+            losses["rigid"] = loss_rigid
+
+        for group in self.optimiser.param_groups:
+            group["lr"] = self.learning_rate(self.state.iteration)
+        self.optimiser.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimiser.step()
+        self.state.iteration += 1
+        return StepLosses(total=float(total.detach()), **{k: float(v.detach())
+                                                          for k, v in losses.items()})
+
+    # -- loop -------------------------------------------------------------------
+    def run(
+        self,
+        on_log: Callable[[int, dict[str, float], float], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        checkpoint_path: Path | None = None,
+    ) -> TrainingState:
+        """Optimise until config.iterations; logs every config.log_every steps.
+
+        on_log(iteration, mean losses since the last log, elapsed seconds).
+        """
+        cfg = self.config
+        last_checkpoint = time.monotonic()
+        started = time.monotonic() - self.state.elapsed_s
+        sums: dict[str, float] = {}
+        count = 0
+        while self.state.iteration < cfg.iterations:
+            if should_stop is not None and should_stop():
+                self.state.elapsed_s = time.monotonic() - started
+                if checkpoint_path is not None:
+                    self.save(checkpoint_path)
+                raise Cancelled(f"stopped at iteration {self.state.iteration}")
+            losses = self.step().as_dict()
+            for k, v in losses.items():
+                sums[k] = sums.get(k, 0.0) + v
+            count += 1
+            it = self.state.iteration
+            if it % cfg.log_every == 0 or it == cfg.iterations:
+                self.state.elapsed_s = time.monotonic() - started
+                mean = {k: v / count for k, v in sums.items()}
+                self.state.history.append(
+                    {"iteration": it, "elapsed_s": round(self.state.elapsed_s, 3), **mean}
+                )
+                sums, count = {}, 0
+                if on_log is not None:
+                    on_log(it, mean, self.state.elapsed_s)
+            if (
+                checkpoint_path is not None
+                and time.monotonic() - last_checkpoint >= cfg.checkpoint_every_s
+            ):
+                self.state.elapsed_s = time.monotonic() - started
+                self.save(checkpoint_path)
+                last_checkpoint = time.monotonic()
+        self.state.elapsed_s = time.monotonic() - started
+        return self.state
+
+    # -- checkpoints ------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """Write a resumable checkpoint atomically (temporary file, then rename)."""
+        payload = {
+            "config": self.config.to_dict(),
+            "model": self.model.state_dict(),
+            "optimiser": self.optimiser.state_dict(),
+            "sampler": self.sampler.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "generator": self.generator.get_state(),
+            "state": self.state.__dict__,
+        }
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+
+    def load(self, path: Path) -> None:
+        """Restore a checkpoint written by `save` for the same sequence and model."""
+        payload = torch.load(path, map_location=self.device, weights_only=False)
+        saved = payload["config"]
+        for key in ("n_patches", "code_size", "encoder_widths", "decoder_widths", "method"):
+            mine = self.config.to_dict()[key]
+            if saved[key] != mine:
+                raise ValueError(
+                    f"checkpoint {path} was made with {key}={saved[key]!r}, not {mine!r}"
+                )
+        if len(payload["sampler"]["counts"]) != len(self.frames):
+            raise ValueError(f"checkpoint {path} was made for another sequence")
+        self.model.load_state_dict(payload["model"])
+        self.optimiser.load_state_dict(payload["optimiser"])
+        self.sampler.load_state_dict(payload["sampler"])
+        self.rng.bit_generator.state = payload["rng"]
+        self.generator.set_state(payload["generator"])
+        self.state = TrainingState(**payload["state"])

@@ -1,0 +1,148 @@
+"""The maths of the atlas methods: Jacobians, metrics, losses, rigid motions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from solver.losses import (
+    chamfer,
+    determinant,
+    dsr_distortion,
+    metric_consistency,
+    metric_tensor,
+    rigid_target_loss,
+    total_area,
+)
+from solver.model import AtlasDecoder, AtlasModel, PointNetEncoder
+from solver.rigid import axis_angle_matrix, random_rigid
+
+torch.set_default_dtype(torch.float32)
+
+
+def test_decoder_jacobian_matches_autograd() -> None:
+    torch.manual_seed(0)
+    decoder = AtlasDecoder(n_patches=3, code_size=7, widths=(16, 12, 9)).double()
+    uv = torch.rand(2, 3, 5, 2, dtype=torch.float64)
+    codes = torch.randn(2, 7, dtype=torch.float64)
+    _, jac = decoder(uv, codes, jacobian=True)
+    for b in range(2):
+        for p in range(3):
+            for i in range(5):
+                def f(x, b=b, p=p, i=i):
+                    full = uv.clone()
+                    full[b, p, i] = x
+                    return decoder(full, codes)[0][b, p, i]
+
+                expected = torch.autograd.functional.jacobian(f, uv[b, p, i])
+                torch.testing.assert_close(jac[b, p, i], expected, rtol=1e-10, atol=1e-10)
+
+
+def test_decoder_code_bias_equals_concatenation() -> None:
+    """The per-frame bias is the same function as concatenating the code to (u, v)."""
+    torch.manual_seed(1)
+    decoder = AtlasDecoder(n_patches=2, code_size=4, widths=(8,))
+    uv = torch.rand(1, 2, 6, 2)
+    code = torch.randn(1, 4)
+    out, _ = decoder(uv, code)
+    p = 1
+    w_code = decoder.code_to_bias.weight.view(2, 8, 4)[p]  # (H, C)
+    b_code = decoder.code_to_bias.bias.view(2, 8)[p]
+    weight = torch.cat([decoder.uv_weight[p], w_code.T], dim=0)  # (2 + C, H)
+    inputs = torch.cat([uv[0, p], code.expand(6, 4)], dim=1)
+    hidden = torch.nn.functional.softplus(inputs @ weight + b_code)
+    expected = hidden @ decoder.weights[0][p] + decoder.biases[0][p]
+    torch.testing.assert_close(out[0, p], expected)
+
+
+def test_decoder_checks_shapes() -> None:
+    decoder = AtlasDecoder(2, 4, (8,))
+    with pytest.raises(ValueError, match="uv must be"):
+        decoder(torch.rand(3, 5, 2), torch.randn(1, 4))
+
+
+def test_encoder_is_permutation_invariant() -> None:
+    torch.manual_seed(2)
+    enc = PointNetEncoder((8, 16), code_size=5)
+    pts = torch.randn(2, 50, 3)
+    perm = torch.randperm(50)
+    torch.testing.assert_close(enc(pts), enc(pts[:, perm]))
+    with pytest.raises(ValueError):
+        enc(torch.randn(50, 3))
+
+
+def test_metric_tensor_of_a_known_map() -> None:
+    # f(u, v) = (2u, 3v, uv): J = [[2, 0], [0, 3], [v, u]].
+    u, v = 0.3, 0.7
+    jac = torch.tensor([[[2.0, 0.0], [0.0, 3.0], [v, u]]])
+    efg = metric_tensor(jac)[0]
+    torch.testing.assert_close(efg, torch.tensor([4 + v * v, v * u, 9 + u * u]))
+    expected_det = (4 + v * v) * (9 + u * u) - (u * v) ** 2
+    torch.testing.assert_close(determinant(efg), torch.tensor(expected_det))
+
+
+def test_metric_consistency_is_squared_frobenius() -> None:
+    a = torch.tensor([[[[1.0, 0.5, 2.0]]]])
+    b = torch.tensor([[[[0.0, 0.0, 0.0]]]])
+    # g - g' = [[1, .5], [.5, 2]]: |.|_F^2 = 1 + 2 * .25 + 4.
+    torch.testing.assert_close(metric_consistency(a, b), torch.tensor(5.5))
+    assert metric_consistency(a, a) == 0
+
+
+def test_chamfer_matches_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(2, 40, 3))
+    t = rng.normal(size=(2, 30, 3))
+    loss, nearest = chamfer(torch.tensor(p), torch.tensor(t))
+    for b in range(2):
+        d = ((p[b][:, None] - t[b][None]) ** 2).sum(-1)
+        expected = d.min(1).mean() + d.min(0).mean()
+        assert loss[b].item() == pytest.approx(expected, rel=1e-9)
+        np.testing.assert_array_equal(nearest[b].numpy(), d.argmin(1))
+    same, _ = chamfer(torch.tensor(p), torch.tensor(p))
+    assert same.abs().max() < 1e-12
+
+
+def test_dsr_distortion_zero_for_a_similarity_and_positive_otherwise() -> None:
+    iso = torch.tensor([2.0, 0.0, 2.0]).expand(1, 1, 10, 3)
+    assert dsr_distortion(iso).item() == pytest.approx(0.0)
+    sheared = iso.clone()
+    sheared[..., 1] = 0.5
+    assert dsr_distortion(sheared).item() > 0
+    # A unit square mapped with E = G = 4 (scale 2) has area 4.
+    torch.testing.assert_close(total_area(torch.tensor([4.0, 0.0, 4.0]).expand(1, 3, 5, 3)),
+                               torch.tensor([12.0]))
+
+
+def test_random_rigid_motions() -> None:
+    gen = torch.Generator().manual_seed(3)
+    rot, trans = random_rigid(200, 0.2, gen, torch.device("cpu"))
+    eye = torch.eye(3).expand(200, 3, 3)
+    torch.testing.assert_close(rot @ rot.transpose(1, 2), eye, atol=1e-5, rtol=0)
+    torch.testing.assert_close(torch.linalg.det(rot), torch.ones(200), atol=1e-5, rtol=0)
+    assert trans.abs().max() <= 0.2
+    # A quarter turn about z maps x to y.
+    quarter = axis_angle_matrix(torch.tensor([[0.0, 0.0, 1.0]]), torch.tensor([math.pi / 2]))
+    torch.testing.assert_close(quarter[0] @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]),
+                               atol=1e-6, rtol=0)
+
+
+def test_rigid_target_carries_no_gradient() -> None:
+    pred = torch.zeros(4, 3, requires_grad=True)
+    target = torch.ones(4, 3, requires_grad=True)
+    loss = rigid_target_loss(pred, target)
+    loss.backward()
+    assert loss.item() == pytest.approx(3.0)
+    assert target.grad is None
+    assert pred.grad is not None
+
+
+def test_model_wires_encoder_to_decoder() -> None:
+    model = AtlasModel(4, 8, (8, 16), (16, 16))
+    codes = model.encoder(torch.randn(3, 100, 3))
+    pts, jac = model.decoder(torch.rand(4, 5, 2), codes, jacobian=True)
+    assert pts.shape == (3, 4, 5, 3)
+    assert jac.shape == (3, 4, 5, 3, 2)

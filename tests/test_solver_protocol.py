@@ -1,0 +1,167 @@
+"""Progressive sampling, regular UV points, the evaluation protocol and
+frame-to-frame queries (numpy parts of the solver)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from solver.correspondence import CorrespondenceMaps, map_frame, surface_points
+from solver.evaluation import (
+    draw_pairs,
+    evaluate_atlas,
+    evaluate_matches,
+    normalise_vertices,
+    pair_errors,
+)
+from solver.schedule import FrameSampler, window_at
+from solver.uv import regular_uv_points, scoring_uv
+
+
+def test_window_starts_in_the_middle_and_widens_alternating() -> None:
+    assert window_at(0.0, 35) == (15, 20)
+    assert window_at(0.15, 35) == (15, 20)
+    assert window_at(0.75, 35) == (0, 35)
+    assert window_at(1.0, 35) == (0, 35)
+    sizes, previous = [], (15, 20)
+    for progress in np.linspace(0.15, 0.75, 400):
+        lo, hi = window_at(progress, 35)
+        assert lo <= previous[0] and hi >= previous[1]  # never shrinks
+        assert (previous[0] - lo) + (hi - previous[1]) <= 1  # one frame at a time
+        sizes.append(hi - lo)
+        previous = (lo, hi)
+    assert window_at(0.45, 35)[1] - window_at(0.45, 35)[0] == pytest.approx(20, abs=1)
+    # Alternating sides: after two added frames one was added on each side.
+    assert window_at(0.15 + 2.01 / 30 * 0.6, 35) == (14, 21)
+    assert window_at(0.0, 3) == (0, 3)
+
+
+def test_sampler_pairs_are_adjacent_and_inside_the_window() -> None:
+    rng = np.random.default_rng(0)
+    sampler = FrameSampler(35, delta=2)
+    pairs = sampler.pairs(0.0, 500, rng)
+    assert pairs.min() >= 15 and pairs.max() < 20
+    assert np.all(pairs[:, 0] != pairs[:, 1])
+    assert np.abs(pairs[:, 0] - pairs[:, 1]).max() <= 2
+    counts = sampler.counts[15:20]
+    assert counts.min() > 0.6 * counts.max()  # balanced by inverse counts
+    random_pairs = FrameSampler(35, mode="random", progressive=False).pairs(0.5, 500, rng)
+    assert np.abs(random_pairs[:, 0] - random_pairs[:, 1]).max() > 10
+
+
+def test_frames_seen_less_are_drawn_more() -> None:
+    sampler = FrameSampler(10, progressive=False)
+    sampler.counts[:] = 1000
+    sampler.counts[3] = 0
+    pairs = sampler.pairs(0.5, 20, np.random.default_rng(1))
+    assert (pairs == 3).sum() >= 15
+
+
+def test_regular_uv_points_are_more_regular_than_random() -> None:
+    rng = np.random.default_rng(0)
+    random = rng.uniform(size=(300, 2))
+    regular = regular_uv_points(300, np.random.default_rng(0))
+    assert regular.min() >= 0 and regular.max() <= 1
+
+    def min_spacing(p):
+        return cKDTree(p).query(p, k=2)[0][:, 1].min()
+
+    assert min_spacing(regular) > 5 * min_spacing(random)
+
+
+def test_scoring_uv_spreads_the_budget_over_kept_patches() -> None:
+    ok = np.array([True, False, True, True])
+    uv, patch = scoring_uv(4, ok, 3125)
+    assert uv.shape == (3125, 2) and patch.shape == (3125,)
+    assert set(np.unique(patch)) == {0, 2, 3}
+    counts = np.bincount(patch, minlength=4)
+    assert counts[1] == 0 and counts.max() - counts[counts > 0].min() <= 1
+    np.testing.assert_array_equal(uv[patch == 2][:1041], uv[patch == 3][:1041])
+    with pytest.raises(ValueError, match="collapsed"):
+        scoring_uv(2, np.zeros(2, bool), 10)
+
+
+def _toy_sequence(t=6, v=400, seed=0):
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(-0.5, 0.5, size=(v, 3))
+    return np.stack([base + 0.02 * k * np.array([1.0, 0, 0]) for k in range(t)]).astype(np.float32)
+
+
+def test_perfect_atlas_scores_perfectly() -> None:
+    gt = _toy_sequence()
+    scores = evaluate_atlas(gt, gt, n_pairs=50)
+    assert scores.sL2 == pytest.approx(0.0)
+    assert scores.rank == pytest.approx(0.0)
+    assert scores.AUC == pytest.approx(100.0)
+    assert scores.CD == pytest.approx(0.0, abs=1e-9)
+
+
+def test_scrambled_atlas_scores_badly() -> None:
+    gt = _toy_sequence()
+    rng = np.random.default_rng(3)
+    scrambled = np.stack([f[rng.permutation(len(f))] for f in gt])
+    scores = evaluate_atlas(scrambled, gt, n_pairs=50)
+    assert scores.sL2 > 300 and scores.AUC < 30 and scores.rank > 20
+    assert scores.CD == pytest.approx(0.0, abs=1e-9)  # same point sets: Chamfer is blind to it
+
+
+def test_pair_errors_rank_counts_strictly_closer_vertices() -> None:
+    gt_b = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    predicted = np.array([2, 1, 2, 3])  # vertex 0 predicted at vertex 2, the rest right
+    error, rank = pair_errors(gt_b, predicted)
+    np.testing.assert_allclose(error, [2, 0, 0, 0])
+    # Vertices 0 (k_gt itself) and 1 are closer to vertex 0 than vertex 2 is.
+    np.testing.assert_allclose(rank, [0.5, 0, 0, 0])
+
+
+def test_evaluate_matches_and_pairs() -> None:
+    gt = _toy_sequence()
+    pairs = draw_pairs(6, 100, seed=0)
+    assert np.all(pairs[:, 0] != pairs[:, 1])
+    scores = evaluate_matches(lambda a, b, pts: gt[b], gt, n_pairs=20)
+    assert scores.AUC == pytest.approx(100.0) and scores.CD is None
+
+
+def test_normalisation_follows_the_first_frame() -> None:
+    gt = _toy_sequence() * 5 + 3
+    norm = normalise_vertices(gt)
+    np.testing.assert_allclose(norm[0].mean(0), 0, atol=1e-6)
+    assert (norm[0].max(0) - norm[0].min(0)).max() == pytest.approx(1.0)
+
+
+def test_surface_points_interpolate_bilinear_maps_exactly() -> None:
+    r = 5
+    axis = np.linspace(0, 1, r)
+    u, v = np.meshgrid(axis, axis, indexing="ij")
+    def f(u, v):
+        return np.stack([u, v, 2 * u * v + u], axis=-1)
+
+    grid = np.stack([f(u, v), f(u, v) + 1.0])  # (P=2, R, R, 3)
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(size=(50, 2))
+    patch = rng.integers(0, 2, size=50)
+    expected = f(uv[:, 0], uv[:, 1]) + patch[:, None]
+    np.testing.assert_allclose(surface_points(grid, patch, uv), expected, atol=1e-5)
+    with pytest.raises(ValueError):
+        surface_points(grid[0], patch, uv)
+
+
+def test_map_frame_follows_the_shared_uv(tmp_path) -> None:
+    r = 4
+    axis = np.linspace(0, 1, r)
+    u, v = np.meshgrid(axis, axis, indexing="ij")
+    plane = np.stack([u, v, np.zeros_like(u)], axis=-1)[None]
+    grid = np.stack([plane, plane + np.array([0, 0, 1.0])])  # (T=2, P=1, R, R, 3)
+    inputs = [np.array([[0.2, 0.3, 0.0], [0.9, 0.9, 0.0]]), np.array([[0.2, 0.3, 1.0]])]
+    maps = CorrespondenceMaps.from_frames([
+        (np.zeros(2, np.int16), inputs[0][:, :2].astype(np.float32)),
+        (np.zeros(1, np.int16), inputs[1][:, :2].astype(np.float32)),
+    ])
+    maps.save(tmp_path / "c.npz")
+    maps = CorrespondenceMaps.load(tmp_path / "c.npz")
+    points, nearest = map_frame(maps, grid, inputs, 0, 1)
+    np.testing.assert_allclose(points, inputs[0] + [0, 0, 1], atol=1e-6)
+    np.testing.assert_array_equal(nearest, [0, 0])
+    with pytest.raises(IndexError):
+        map_frame(maps, grid, inputs, 0, 2)
