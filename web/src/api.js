@@ -53,6 +53,7 @@ export function describeError(status, body, fallback = "") {
   }
   if (Array.isArray(detail)) detail = detail.map(describeItem).join("; ");
   if (!detail) detail = fallback;
+  if (detail && detail.toLowerCase().replace(/\W/g, "") === head.toLowerCase().replace(/\W/g, "")) detail = "";
   return detail ? `${head}: ${detail}` : head + ".";
 }
 

@@ -120,8 +120,9 @@ export function renderJob(root, id) {
       err.hidden = false;
       err.textContent = `This job ${job.status === "failed" ? "failed" : "reported a problem"}: ${job.error || job.error_message || "no reason was given"}`;
     } else err.hidden = true;
-    if (job.history) chart.setHistory(job.history);
-    else if (job.losses) { chart.add({ iteration: job.iteration ?? 0, losses: job.losses }); chart.draw(); }
+    const history = j.loss_history || j.history;
+    if (Array.isArray(history)) chart.setHistory(history);
+    else if (j.losses && Object.keys(j.losses).length) { chart.add({ iteration: j.iteration ?? 0, losses: j.losses }); chart.draw(); }
     if (job.status === "succeeded" && !shownResult) { shownResult = true; showResult(); }
   };
 
@@ -143,12 +144,9 @@ export function renderJob(root, id) {
       let d;
       try { d = JSON.parse(e.data); } catch { return; }
       if (d.job && typeof d.job === "object") d = d.job;
-      const h = d.history; delete d.history;
-      if (Array.isArray(h)) for (const row of h) chart.add(row);
-      if (d.losses) chart.add({ iteration: d.iteration ?? 0, losses: d.losses });
-      chart.draw();
-      const keep = job?.history; update(d); if (keep && job) job.history = keep;
-      if (TERMINAL.has(d.status)) { source.close(); source = null; refetch().catch(() => {}); }
+      if (d.status === "deleted") { source.close(); source = null; showMessage("This job was deleted."); return; }
+      update(d);
+      if (TERMINAL.has(d.status) && source) { source.close(); source = null; refetch().catch(() => {}); }
     };
     source.onmessage = onData;
     for (const t of ["progress", "status", "update", "job", "done", "end", "finished"]) source.addEventListener(t, onData);

@@ -1,10 +1,10 @@
 // Entry point: a hash router over the three pages, and the service's /info in the header.
 
-import { api } from "./api.js";
+import { API, api } from "./api.js";
 import { renderJob } from "./job.js";
 import { renderJobs } from "./jobs.js";
 import { renderSubmit } from "./submit.js";
-import { esc, showMessage } from "./ui.js";
+import { clearMessages, esc, showMessage } from "./ui.js";
 import { renderView } from "./view.js";
 
 window.tcsrApp = { messages: [], info: null, route: null };
@@ -19,7 +19,7 @@ function loadInfo() {
     document.getElementById("server-info").innerHTML = esc(bits.filter(Boolean).join(" · "));
     return info;
   }).catch((err) => {
-    showMessage(err.message);
+    if (!location.hash.startsWith("#/view")) showMessage(`The tcsr service does not answer (${API}/info): ${err.message}`);
     infoPromise = null;
     return null;
   });
@@ -28,6 +28,7 @@ function loadInfo() {
 
 async function route() {
   if (cleanup) { try { cleanup(); } catch { /* page already gone */ } cleanup = null; }
+  clearMessages(true); // errors belong to the page they were made on
   const root = document.getElementById("app");
   const hash = location.hash.replace(/^#/, "") || "/";
   window.tcsrApp.route = hash;

@@ -2,7 +2,7 @@
 // set the method and the main parameters (defaults shown), upload with progress,
 // then go to the job's page.
 
-import { api, upload, ApiError } from "./api.js";
+import { API, api, upload, ApiError } from "./api.js";
 import { esc, formatBytes, showMessage, clearMessages } from "./ui.js";
 
 const MAIN = ["method", "preset", "iterations", "seed", "delta", "alpha_mc", "alpha_rigid", "n_patches"];
@@ -35,7 +35,7 @@ export function naturalSort(items) {
 /** The upload form fields the API accepts, from its OpenAPI schema (name -> schema). */
 async function uploadFields() {
   try {
-    const spec = await api("/openapi.json");
+    const spec = await api(`${API}/openapi.json`);
     const op = spec.paths?.["/api/v1/jobs"]?.post;
     let schema = op?.requestBody?.content?.["multipart/form-data"]?.schema;
     if (schema?.$ref) schema = spec.components.schemas[schema.$ref.split("/").pop()];
@@ -46,9 +46,14 @@ async function uploadFields() {
 }
 
 /** The solver's tunables (name -> {type, default, help}), when the API lists them. */
-async function solverParameters(info) {
-  if (info?.parameters && typeof info.parameters === "object") return info.parameters;
-  try { return await api("parameters"); } catch { return {}; }
+async function solverParameters() {
+  try {
+    const r = await api("parameters"); // {methods, presets, parameters: name -> {type, default, help}}
+    const out = { ...(r.parameters || {}) };
+    if (r.methods) out.method = { ...(out.method || {}), type: "str", default: out.method?.default ?? r.methods[0], choices: r.methods, help: out.method?.help || "the reconstruction method" };
+    if (r.presets) out.preset = { ...(out.preset || {}), type: "str", default: out.preset?.default ?? r.presets[0], choices: r.presets, help: out.preset?.help || "fast (CPU) or paper (the published settings)" };
+    return out;
+  } catch { return {}; }
 }
 
 function isFileField(s) {
@@ -110,17 +115,18 @@ export async function renderSubmit(root, info) {
   let chosen = []; // [{file, path}]
   let sample = null; // name of a server-side sample
   const fields = await uploadFields();
-  const params = await solverParameters(info);
-  const samples = await listSamples(info);
+  const params = await solverParameters();
+  const samples = await listSamples();
 
   // Parameters: the solver's tunables; the API form's own scalar fields too.
   const specs = {};
   for (const [name, s] of Object.entries(params)) specs[name] = { ...s };
   for (const [name, s] of Object.entries(fields.properties)) {
     if (isFileField(s) || name === "name" || name === "params" || name === "parameters") continue;
+    if (name === "job_id") continue;
     const plain = s.anyOf ? s.anyOf.find((x) => x.type && x.type !== "null") || {} : s;
-    specs[name] = { type: plain.type || "string", default: s.default ?? specs[name]?.default,
-      help: s.description || specs[name]?.help, choices: plain.enum || specs[name]?.choices, ...specs[name] };
+    specs[name] = { type: plain.type || "string", default: s.default ?? undefined,
+      help: s.description, choices: plain.enum, ...specs[name] };
   }
   if (!specs.method) specs.method = { type: "str", default: "our", choices: ["our", "atlasnet", "dsr"] };
   if (!specs.method.choices) specs.method.choices = info?.methods || ["our", "atlasnet", "dsr"];
@@ -181,7 +187,10 @@ export async function renderSubmit(root, info) {
   $(".samples").innerHTML = samples.length
     ? `<span>Or try a sample:</span> ${samples.map((s) =>
       `<button type="button" class="sample" data-name="${esc(s.name)}" data-testid="sample-${esc(s.name)}"
-        title="${esc(s.description || "")}">${esc(s.title || s.name)}</button>`).join(" ")}`
+        title="${esc(s.description || "")}">${esc(s.title || s.name)}</button>`).join(" ")}
+      <label class="inline">frames <input type="number" class="sample-frames" data-testid="sample-frames" min="2" step="1" value="12"></label>
+      <label class="inline">points per frame <input type="number" class="sample-points" data-testid="sample-points" min="100" step="100" value="2000"></label>
+      <small class="muted">(a sample starts at once with the parameters below; it has ground truth, so the result gets metrics)</small>`
     : "";
   root.querySelectorAll("button.sample").forEach((b) => b.addEventListener("click", () => {
     setChosen([], b.dataset.name);
@@ -191,27 +200,40 @@ export async function renderSubmit(root, info) {
   $("form.params").addEventListener("submit", async (e) => {
     e.preventDefault();
     clearMessages();
-    const form = new FormData();
     let paramValues;
     try { paramValues = readParams(root, specs); } catch (err) { showMessage(err.message); return; }
     const name = $("[name=name]").value.trim();
-    if (sample) form.append("sample", sample);
-    for (const it of chosen) form.append(seqField, it.file, it.path.split("/").pop());
-    for (const input of root.querySelectorAll(".extra-file")) for (const f of input.files) form.append(input.name, f, f.name);
-    const asFields = Object.keys(fields.properties).length && !("params" in fields.properties) && !("parameters" in fields.properties);
-    if (asFields) {
-      for (const [k, v] of Object.entries(paramValues)) form.append(k, Array.isArray(v) ? JSON.stringify(v) : String(v));
+    const formFields = new Set(Object.entries(fields.properties).filter(([, sp]) => !isFileField(sp)).map(([n]) => n));
+    const direct = {}, extra = {};
+    for (const [k, v] of Object.entries(paramValues)) (formFields.has(k) ? direct : extra)[k] = v;
+    let body;
+    if (sample) {
+      // POST /jobs/from-sample: JSON {sample, method, preset, name, params}
+      const { method, preset, ...rest } = paramValues;
+      body = { sample, params: rest, sample_options: {} };
+      const nf = Number($(".sample-frames").value), np = Number($(".sample-points").value);
+      if (Number.isInteger(nf) && nf !== 12) body.sample_options.n_frames = nf;
+      if (Number.isInteger(np) && np !== 2000) body.sample_options.n_points = np;
+      if (method) body.method = method;
+      if (preset) body.preset = preset;
+      if (name) body.name = name;
     } else {
-      form.append("params" in fields.properties || !("parameters" in fields.properties) ? "params" : "parameters", JSON.stringify(paramValues));
+      body = new FormData();
+      for (const it of chosen) body.append(seqField, it.file, it.path.split("/").pop());
+      for (const input of root.querySelectorAll(".extra-file")) for (const f of input.files) body.append(input.name, f, f.name);
+      for (const [k, v] of Object.entries(direct)) body.append(k, String(v));
+      if (Object.keys(extra).length) body.append("params", JSON.stringify(extra));
+      if (name) body.append("name", name);
     }
-    if (name) form.append("name", name);
     const bar = $(".upload-progress"), text = $(".upload-text"), btn = $("[data-testid=submit]");
     bar.hidden = false; btn.disabled = true; text.textContent = "Uploading…";
     try {
-      const job = await upload("jobs", form, (f) => {
-        bar.value = f;
-        text.textContent = f < 1 ? `Uploading… ${Math.round(100 * f)} %` : "Checking the sequence…";
-      });
+      const job = sample
+        ? await api("jobs/from-sample", { method: "POST", body })
+        : await upload("jobs", body, (f) => {
+          bar.value = f;
+          text.textContent = f < 1 ? `Uploading… ${Math.round(100 * f)} %` : "Checking the sequence…";
+        });
       text.textContent = "Accepted.";
       location.hash = `#/jobs/${encodeURIComponent(job.id)}`;
     } catch (err) {
@@ -258,9 +280,9 @@ function readParams(root, specs) {
 }
 
 /** Sample sequences offered by the server: [{name, title, description}]. */
-async function listSamples(info) {
-  let list = info?.samples;
-  if (!list) { try { list = await api("samples"); } catch { list = []; } }
+async function listSamples() {
+  let list;
+  try { list = await api("samples"); } catch { list = []; }
   if (list && !Array.isArray(list)) list = list.items || list.samples || Object.keys(list).map((name) => ({ name }));
   return (list || []).map((s) => (typeof s === "string" ? { name: s } : s));
 }

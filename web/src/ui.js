@@ -20,7 +20,10 @@ export function showMessage(text, kind = "error", { timeout = kind === "error" ?
   return el;
 }
 
-export function clearMessages() { document.getElementById("messages").innerHTML = ""; }
+/** Remove the messages shown (only the errors when errorsOnly). */
+export function clearMessages(errorsOnly = false) {
+  document.querySelectorAll(errorsOnly ? "#messages .message.error" : "#messages .message").forEach((m) => m.remove());
+}
 
 /** Seconds -> "1 h 02 min", "3 min 05 s", "12 s"; null -> "—". */
 export function formatDuration(s) {

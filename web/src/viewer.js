@@ -151,26 +151,42 @@ export class Viewer {
     this.materials = { texture: textured, patch: coloured, correspondence: coloured };
 
     const n = g.attributes.position.count;
-    const patchAttr = findAttribute(g, ["patch"]);
-    const rawUv = findAttribute(g, ["uv"], ["uv", "uv1", "uv2", "uv3"]) ?? g.attributes.uv ?? null;
+    const meta = this.mesh.userData?.tcsr || {};
+    this.meta = meta;
+    // solver.gltf: _PATCH (patch index) -> attributes._patch; TEXCOORD_1 (raw u, v) -> uv1.
+    const patchAttr = g.attributes._patch ?? findAttribute(g, ["patch"]);
+    const rawUv = g.attributes.uv1 ?? findAttribute(g, ["rawuv", "_uv"], ["uv"]) ?? g.attributes.uv ?? null;
     const vertexColour = g.attributes.color ?? null;
     const patchIds = new Float32Array(n);
-    if (patchAttr) for (let i = 0; i < n; i++) patchIds[i] = patchAttr.getX(i);
-    const nPatches = patchAttr ? Math.max(...patchIds) + 1 : 1;
+    let maxId = 0;
+    if (patchAttr) for (let i = 0; i < n; i++) { patchIds[i] = patchAttr.getX(i); maxId = Math.max(maxId, patchIds[i]); }
+    const nPatches = Number(meta.patches) || (patchAttr ? maxId + 1 : 1);
     this.patchCount = nPatches;
-
+    // Patch colours: the texture tiles' colours (sRGB) from the file's extras where given.
+    const palette = [];
+    for (let p = 0; p < nPatches; p++) {
+      const c = new THREE.Color();
+      const given = meta.patch_colors?.[p];
+      if (given) c.setRGB(given[0], given[1], given[2], THREE.SRGBColorSpace);
+      else c.setRGB(...patchColour(p));
+      palette.push([c.r, c.g, c.b]);
+    }
     const patchCols = new Float32Array(n * 3);
     const corrCols = new Float32Array(n * 3);
+    const c = new THREE.Color();
     for (let i = 0; i < n; i++) {
       let rgb;
-      if (patchAttr) rgb = patchColour(Math.round(patchIds[i]));
+      if (patchAttr) rgb = palette[Math.round(patchIds[i])] ?? [0.7, 0.7, 0.7];
       else if (vertexColour) rgb = [vertexColour.getX(i), vertexColour.getY(i), vertexColour.getZ(i)];
       else rgb = [0.7, 0.7, 0.7];
       patchCols.set(rgb, 3 * i);
+      // Correspondence: the atlas point's place in the UV domain (u -> red, v -> green),
+      // the patch in blue, so equal colours are the same material point in every frame.
       const u = rawUv ? rawUv.getX(i) : 0;
       const v = rawUv ? rawUv.getY(i) : 0;
       const w = patchAttr ? (patchIds[i] + 0.5) / nPatches : 0.5;
-      corrCols.set([u, v, 0.25 + 0.75 * w], 3 * i);
+      c.setRGB(u, v, 0.15 + 0.85 * w, THREE.SRGBColorSpace);
+      corrCols.set([c.r, c.g, c.b], 3 * i);
     }
     this.colourAttributes = {
       patch: new THREE.BufferAttribute(patchCols, 3),

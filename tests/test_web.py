@@ -1,0 +1,328 @@
+"""The web front end in a real browser against the real service.
+
+Debian's chromium (driven by playwright's sync API) talks to `tcsr serve` on
+loopback (API + in-process worker, SQLite, a temporary artifact directory).
+One tiny sample job (few frames, points and iterations) is submitted through
+the page; the viewer is then checked on its result: the canvas is not blank,
+the frame slider changes what is drawn, the number of morph targets equals the
+number of frames, display modes and the picked-point marker work. API errors
+must reach the page as readable messages. Screenshots of the main views go to
+test-artifacts/web/.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT, require
+
+pytestmark = [pytest.mark.browser, pytest.mark.server]
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    # WebGL without a GPU: ANGLE on SwiftShader (software Vulkan).
+    "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]
+ARTIFACTS = ROOT / "test-artifacts" / "web"
+DIST = ROOT / "web" / "dist" / "index.html"
+# The tiny sample job: small enough to finish in well under a minute on one CPU core.
+SAMPLE = "cylinder"
+SAMPLE_FRAMES = 4
+SAMPLE_POINTS = 400
+SAMPLE_ITERATIONS = 30
+BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
+
+# Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.
+CANVAS_PIXELS = """() => {
+  const v = window.tcsrViewer; v.renderNow();
+  const o = document.createElement('canvas'); o.width = 96; o.height = 64;
+  const ctx = o.getContext('2d'); ctx.drawImage(v.canvas, 0, 0, 96, 64);
+  return Array.from(ctx.getImageData(0, 0, 96, 64).data);
+}"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tcsr() -> Path:
+    return Path(sys.executable).with_name("tcsr")
+
+
+def _has_serve() -> bool:
+    if not _tcsr().exists():
+        return False
+    r = subprocess.run([str(_tcsr()), "serve", "--help"], capture_output=True, text=True,
+                       timeout=60)
+    return r.returncode == 0
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """`tcsr serve` on a free loopback port with a fresh data directory; yields its URL.
+
+    TCSR_WEB_TEST_URL points the tests at a service that is already running instead.
+    """
+    require(DIST.exists(), f"the front end is not built ({DIST} missing: cd web && npm run build)")
+    if os.environ.get("TCSR_WEB_TEST_URL"):
+        yield os.environ["TCSR_WEB_TEST_URL"].rstrip("/")
+        return
+    require(_has_serve(), "`tcsr serve` is not available")
+    data = tmp_path_factory.mktemp("tcsr-web-data")
+    port = _free_port()
+    env = {**os.environ, "TCSR_DATA_DIR": str(data), "OMP_NUM_THREADS": "1",
+           "TCSR_DATABASE_URL": "", "TCSR_BROKER_URL": "memory://", "TCSR_TOKENS": ""}
+    log = (data / "serve.log").open("w")
+    proc = subprocess.Popen([str(_tcsr()), "serve", "--host", "127.0.0.1", "--port", str(port)],
+                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"tcsr serve exited with {proc.returncode}: "
+                            f"{(data / 'serve.log').read_text()[-2000:]}")
+            try:
+                if httpx.get(f"{url}/api/v1/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail("tcsr serve did not become healthy within 60 s")
+            time.sleep(0.3)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    require(Path(CHROMIUM).exists(), f"chromium not found at {CHROMIUM}")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser) -> Iterator[object]:
+    context = browser.new_context(viewport={"width": 1200, "height": 1000})
+    pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.page_errors = errors
+    yield pg
+    context.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def _shot(pg, name: str) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    pg.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _pixels(pg) -> np.ndarray:
+    return np.array(pg.evaluate(CANVAS_PIXELS), dtype=np.int16).reshape(64, 96, 4)[..., :3]
+
+
+def _foreground(img: np.ndarray) -> np.ndarray:
+    """(64, 96) bool: pixels that differ from the viewer's background colour."""
+    return np.abs(img - BACKGROUND).sum(axis=2) > 24
+
+
+@pytest.fixture(scope="module")
+def sample_job(server: str, browser) -> dict:
+    """Submit the tiny sample through the page and wait until the page says it succeeded."""
+    context = browser.new_context(viewport={"width": 1200, "height": 1000})
+    pg = context.new_page()
+    try:
+        pg.goto(f"{server}/")
+        pg.wait_for_selector(f"[data-testid=sample-{SAMPLE}]", timeout=30_000)
+        _shot(pg, "1-submit")
+        pg.fill("#param-iterations", str(SAMPLE_ITERATIONS))
+        pg.fill("[data-testid=sample-frames]", str(SAMPLE_FRAMES))
+        pg.fill("[data-testid=sample-points]", str(SAMPLE_POINTS))
+        pg.click(f"[data-testid=sample-{SAMPLE}]")
+        pg.wait_for_url("**/#/jobs/*", timeout=30_000)
+        job_id = pg.url.rsplit("/", 1)[-1]
+        seen: list[float] = []
+        deadline = time.monotonic() + 150
+        shot_running = False
+        while True:
+            state = pg.evaluate("() => { const j = window.tcsrJob && window.tcsrJob.job;"
+                                " return j ? [j.status, Number(document.querySelector("
+                                "'[data-testid=job-progress]').value)] : null; }")
+            if state:
+                seen.append(state[1])
+                if state[0] == "running" and not shot_running and state[1] > 0:
+                    _shot(pg, "2-job-running")
+                    shot_running = True
+                if state[0] in ("succeeded", "failed", "canceled"):
+                    break
+            assert time.monotonic() < deadline, f"the job did not finish in time: {state}"
+            pg.wait_for_timeout(500)
+        body = pg.inner_text("body")
+        assert state[0] == "succeeded", f"the job ended {state[0]}: {body[:2000]}"
+        pg.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready", timeout=60_000)
+        pg.wait_for_timeout(300)
+        _shot(pg, "3-job-done")
+        return {"id": job_id, "progress_seen": seen, "page_text": body}
+    finally:
+        context.close()
+
+
+def test_sample_job_submitted_through_the_page_finishes(server: str, sample_job: dict) -> None:
+    job = httpx.get(f"{server}/api/v1/jobs/{sample_job['id']}", timeout=10).json()
+    assert job["status"] == "succeeded"
+    assert job["n_frames"] == SAMPLE_FRAMES
+    assert job["total_iterations"] == SAMPLE_ITERATIONS
+    seen = sample_job["progress_seen"]
+    assert seen[-1] == 100
+    assert all(b >= a for a, b in itertools.pairwise(seen)), \
+        f"the progress bar went backwards: {seen}"
+    assert "succeeded" in sample_job["page_text"]
+
+
+def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> None:
+    job = httpx.get(f"{server}/api/v1/jobs/{sample_job['id']}", timeout=10).json()
+    page.goto(f"{server}/#/jobs/{sample_job['id']}")
+    page.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready", timeout=60_000)
+    assert page.evaluate("tcsrViewer.morphTargetCount") == job["n_frames"] == SAMPLE_FRAMES
+    assert page.evaluate("tcsrViewer.frameCount") == SAMPLE_FRAMES
+    # The loss curves were drawn from the job's history.
+    assert page.evaluate("window.tcsrJob.chart.pointCount") > 0
+
+    first = _pixels(page)
+    fg = _foreground(first)
+    assert fg.mean() > 0.02, f"the canvas is (nearly) blank: {fg.mean():.4f} of pixels drawn"
+
+    slider = page.locator("[data-testid=frame-slider]")
+    slider.fill(str(SAMPLE_FRAMES - 1))
+    page.wait_for_function(f"tcsrViewer.frame === {SAMPLE_FRAMES - 1}")
+    assert page.inner_text(".frame-label").startswith(f"{SAMPLE_FRAMES} / {SAMPLE_FRAMES}")
+    last = _pixels(page)
+    changed = (np.abs(last - first).sum(axis=2) > 24).mean()
+    assert changed > 0.005, f"moving the frame slider changed only {changed:.4f} of the pixels"
+    _shot(page, "4-viewer-last-frame")
+    slider.fill("0")
+    page.wait_for_function("tcsrViewer.frame === 0")
+    again = _pixels(page)
+    assert np.abs(again - first).max() <= 8, "frame 0 is not drawn the same way twice"
+
+    # Display modes draw differently from the checkerboard texture.
+    for mode in ("patch", "correspondence"):
+        page.select_option("[data-testid=display-mode]", mode)
+        img = _pixels(page)
+        assert (np.abs(img - first).sum(axis=2) > 24).mean() > 0.01, f"mode {mode} drew the same"
+        _shot(page, f"5-mode-{mode}")
+    page.select_option("[data-testid=display-mode]", "texture")
+
+    # The input point cloud of the current frame.
+    page.wait_for_function("tcsrViewer.pointClouds && tcsrViewer.pointClouds.length === "
+                           f"{SAMPLE_FRAMES}", timeout=30_000)
+    page.check("[data-testid=show-points]")
+    with_points = _pixels(page)
+    assert np.abs(with_points - first).sum(axis=2).max() > 24, "the point overlay drew nothing"
+    n_points = page.evaluate("tcsrViewer.pointsObject.geometry.attributes.position.count")
+    assert n_points == SAMPLE_POINTS
+    page.uncheck("[data-testid=show-points]")
+
+    # Click a drawn surface pixel: a marker appears and follows the point.
+    ys, xs = np.nonzero(fg)
+    i = np.argmin((ys - ys.mean()) ** 2 + (xs - xs.mean()) ** 2)
+    box = page.locator("[data-testid=viewer-canvas] canvas").bounding_box()
+    page.mouse.click(box["x"] + (xs[i] + 0.5) / 96 * box["width"],
+                     box["y"] + (ys[i] + 0.5) / 64 * box["height"])
+    page.wait_for_function("tcsrViewer.picked !== null", timeout=5000)
+    p0 = np.array(page.evaluate("tcsrViewer.pickedPosition().toArray()"))
+    slider.fill(str(SAMPLE_FRAMES - 1))
+    page.wait_for_function(f"tcsrViewer.frame === {SAMPLE_FRAMES - 1}")
+    p1 = np.array(page.evaluate("tcsrViewer.pickedPosition().toArray()"))
+    path = np.array(page.evaluate("tcsrViewer.trajectoryPoints.map(p => p.toArray())"))
+    assert path.shape == (SAMPLE_FRAMES, 3)
+    np.testing.assert_allclose(path[0], p0, atol=1e-4)
+    np.testing.assert_allclose(path[-1], p1, atol=1e-4)
+    assert np.linalg.norm(p1 - p0) > 0, "the marker did not move with the surface"
+    _shot(page, "6-viewer-marker")
+
+    # Play advances the frames.
+    page.click("[data-testid=play]")
+    page.wait_for_function(f"tcsrViewer.playing && tcsrViewer.frame !== {SAMPLE_FRAMES - 1}",
+                           timeout=10_000)
+    page.click("[data-testid=play]")
+    assert page.evaluate("tcsrViewer.playing") is False
+
+    # Download links for every asset the API lists.
+    assets = job["assets"]
+    assert "animation.glb" in assets
+    hrefs = page.eval_on_selector_all("[data-testid=downloads] a", "as => as.map(a => a.href)")
+    for name in assets:
+        assert any(h.endswith(f"/assets/{name}") for h in hrefs), f"no download link for {name}"
+    glb = httpx.get(hrefs[[h.endswith("animation.glb") for h in hrefs].index(True)], timeout=30)
+    assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+    # Metrics (the sample has ground truth).
+    if job["metrics"]:
+        assert page.locator("[data-testid=metrics] tr").count() >= len(job["metrics"])
+
+
+def test_jobs_list_shows_the_job(server: str, sample_job: dict, page) -> None:
+    page.goto(f"{server}/#/jobs")
+    row = page.locator(f"tr[data-job='{sample_job['id']}']")
+    row.wait_for(timeout=10_000)
+    assert "succeeded" in row.inner_text()
+    assert row.locator("progress").get_attribute("value") == "100"
+    _shot(page, "7-jobs")
+
+
+def test_api_errors_reach_the_page_as_messages(server: str, page, tmp_path: Path) -> None:
+    page.goto(f"{server}/")
+    page.wait_for_selector("[data-testid=submit]")
+    # A frame file that is not a point cloud: the server's 400 names the file.
+    bad = tmp_path / "frame_000.xyz"
+    bad.write_text("this is not a point cloud\n")
+    bad2 = tmp_path / "frame_001.xyz"
+    bad2.write_text("1 2\n")
+    page.set_input_files("input.pick-files", [str(bad), str(bad2)])
+    page.click("[data-testid=submit]")
+    msg = page.locator("[data-testid=message-error]").first
+    msg.wait_for(timeout=30_000)
+    text = msg.inner_text()
+    assert "frame_00" in text, text
+    assert "HTTP" not in text or ":" in text
+    _shot(page, "8-error-bad-upload")
+
+    # A bad parameter: the 422 names the parameter.
+    page.fill("#param-iterations", "-5")
+    page.click("[data-testid=submit]")
+    page.wait_for_function("window.tcsrApp.messages.length >= 2", timeout=30_000)
+    text = page.locator("[data-testid=message-error]").last.inner_text()
+    assert "iterations" in text, text
+    assert page.url.endswith("/") or "#/jobs/" not in page.url
+
+    # A job that does not exist.
+    page.goto(f"{server}/#/jobs/00000000-0000-4000-8000-000000000000")
+    page.locator("[data-testid=message-error]").first.wait_for(timeout=10_000)
+    assert "no job" in page.locator("[data-testid=message-error]").first.inner_text().lower()
+    _shot(page, "9-error-no-job")
