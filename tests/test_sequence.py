@@ -411,3 +411,21 @@ def test_shared_mesh_sequences_load_with_ground_truth(shared_data):
         assert all(f.shape == (2000, 3) and f.dtype == np.float32 for f in seq.frames)
         lo, hi = vertices[-1].min(0), vertices[-1].max(0)
         assert (seq.frames[-1] >= lo - 1e-4).all() and (seq.frames[-1] <= hi + 1e-4).all()
+
+
+def test_input_modules_do_not_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, solver.sequence, solver.samples, solver.cleaning; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_laz_is_compressed(written):
+    if "laz" not in written:
+        pytest.skip("no LAZ backend")
+    las = sorted(written["las"].iterdir())[0].stat().st_size
+    laz = sorted(written["laz"].iterdir())[0].stat().st_size
+    assert laz < las

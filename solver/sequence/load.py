@@ -273,8 +273,11 @@ def load_zip(
         members = checked_members(zf, limits, source)
         entries, fmt = _frame_entries([(n, i) for n, i in members], source, limits, options, notes)
         wanted = {n for n, _ in entries}
-        blobs = dict(m for m in iter_members(zf, limits, source) if m[0] in wanted)
-    raw = [(f"{n}", read_frame(n, blobs.pop(n))) for n, _ in entries]
+        parsed = {}  # decompress and parse one member at a time; only the points are kept
+        for rel, data in iter_members(zf, limits, source):
+            if rel in wanted:
+                parsed[rel] = read_frame(rel, data)
+    raw = [(n, parsed[n]) for n, _ in entries]
     return _from_raw(raw, source, f"zip/{fmt}", limits, options, notes)
 
 
