@@ -11,7 +11,7 @@ import argparse
 
 def add_sample_command(subparsers: argparse._SubParsersAction) -> None:
     """`tcsr sample NAME -o DIR`: write a synthetic sequence with ground truth in every format."""
-    from solver.samples import SAMPLES
+    from solver.samples import DESCRIPTIONS, SAMPLES
 
     p = subparsers.add_parser(
         "sample",
@@ -19,7 +19,8 @@ def add_sample_command(subparsers: argparse._SubParsersAction) -> None:
         description="Write a sample sequence: a folder per point-cloud format, folders of "
         "ground-truth meshes, a zip, points.npz / points.npy and NAME.npz with the ground truth.",
     )
-    p.add_argument("name", choices=SAMPLES, help="which sample")
+    p.add_argument("name", choices=SAMPLES, help="which sample: " + "; ".join(
+        f"{n}: {d}" for n, d in DESCRIPTIONS.items()))
     p.add_argument("-o", "--output", required=True, help="output folder (created)")
     p.add_argument("--frames", type=int, default=12, help="number of frames (default 12)")
     p.add_argument("--points", type=int, default=2000, help="points per frame (default 2000)")

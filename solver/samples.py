@@ -238,6 +238,12 @@ _BUILDERS: dict[str, Callable[[int], tuple[np.ndarray, np.ndarray]]] = {
 }
 SAMPLES: tuple[str, ...] = tuple(_BUILDERS)
 """Names accepted by make_sample."""
+DESCRIPTIONS: dict[str, str] = {
+    "walker": "a four-legged animal trotting forward (articulated capsules on a skeleton)",
+    "cylinder": "a capped tube bending sideways and twisting about its axis",
+    "sheet": "a rectangular open surface waving like a flag pinned on one edge",
+}
+"""Sample name -> one-line description (for the CLI and the service's sample list)."""
 
 
 def make_sample(

@@ -125,3 +125,9 @@ def test_tcsr_sample_writes_every_format(tmp_path, capsys):
         assert list(d["frame_names"]) == [f"frame_{k}.obj" for k in range(1, 6)]
     assert main(["sample", "sheet", "-o", str(tmp_path / "x"), "--frames", "1"]) == 2
     assert "n_frames must be at least 2" in capsys.readouterr().out
+
+
+def test_every_sample_has_a_description():
+    from solver.samples import DESCRIPTIONS
+
+    assert set(DESCRIPTIONS) == set(SAMPLES) and all(DESCRIPTIONS.values())
