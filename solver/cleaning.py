@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -75,6 +74,8 @@ def crop_mask(points: np.ndarray, lo: Sequence[float], hi: Sequence[float]) -> n
 def statistical_outlier_mask(points: np.ndarray, k: int = 16, std_ratio: float = 2.0) -> np.ndarray:
     """(N,) bool, True for inliers: mean distance to the k nearest neighbours not above
     mean + std_ratio * std over the frame (the PCL / Open3D definition)."""
+    from scipy.spatial import cKDTree
+
     k = min(k, len(points) - 1)
     if k < 1:
         return np.ones(len(points), dtype=bool)
@@ -87,6 +88,7 @@ def largest_cluster_mask(
     points: np.ndarray, eps: float | None = None, min_samples: int = 8
 ) -> np.ndarray:
     """(N,) bool: the points of the largest DBSCAN cluster (noise and other clusters dropped)."""
+    from scipy.spatial import cKDTree
     from sklearn.cluster import DBSCAN
 
     if eps is None:
