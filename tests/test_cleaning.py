@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from solver.cleaning import (
     statistical_outlier_mask,
 )
 from solver.samples import make_sample
-from solver.sequence import LoadOptions, load_sequence_from_files
+from solver.sequence import LoadOptions, SequenceLimits, load_sequence_from_files
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +100,26 @@ def test_bad_options():
         CleaningOptions(up_axis="w")
     with pytest.raises(ValueError, match="plane_threshold"):
         CleaningOptions(plane_threshold=2.0)
+
+
+def test_crop_runs_before_subsampling_and_the_rest_after():
+    rng = np.random.default_rng(4)
+    frames = [np.concatenate([rng.uniform(0, 1, (3000, 3)), rng.uniform(5, 9, (30_000, 3))])
+              for _ in range(2)]
+    files = [(f"f{k}.npy", f) for k, f in enumerate(frames)]
+
+    def npy(a):
+        buf = io.BytesIO()
+        np.save(buf, a)
+        return buf.getvalue()
+
+    opts = LoadOptions(cleaning=CleaningOptions(crop_box=((-0.1,) * 3, (1.1,) * 3),
+                                                outliers=True))
+    seq = load_sequence_from_files([(n, npy(a)) for n, a in files], options=opts,
+                                   limits=SequenceLimits(working_points=2000))
+    # the crop leaves 3000 of 33000 points; subsampling to 2000 comes after it
+    assert all(1800 < len(f) <= 2000 for f in seq.frames)
+    assert [n.split(":")[0] for n in seq.notes] == [
+        "crop box (-0.1, -0.1, -0.1)..(1.1, 1.1, 1.1)",
+        "subsampled 2 of 2 frames with more than 2000 points to 2000 (random, seed 0)",
+        "statistical outlier removal (k=16, std ratio 2.0)"]

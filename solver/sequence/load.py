@@ -11,7 +11,7 @@ import io
 import re
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -114,7 +114,11 @@ def _finish(
     gt_vertices: np.ndarray | None = None,
     gt_faces: np.ndarray | None = None,
 ) -> LoadedSequence:
-    """Validate, clean, subsample, re-validate; the common tail of every loader."""
+    """Validate, crop, subsample, clean, re-validate: the common tail of every loader.
+
+    The crop box (cheap, may remove most of a raw capture) runs before subsampling
+    to the working size; the neighbourhood-based steps run after it.
+    """
     if options.drop_nonfinite:
         dropped = 0
         for k, p in enumerate(points):
@@ -126,10 +130,12 @@ def _finish(
         if dropped:
             notes.append(f"dropped {dropped} points with NaN or infinite coordinates")
     frames = validate_frames(points, limits, source, names)
-    if options.cleaning.any:
-        frames, cnotes = clean_frames(frames, options.cleaning, names)
+    cleaning = options.cleaning
+    if cleaning.crop_box is not None:
+        crop = CleaningOptions(crop_box=cleaning.crop_box)
+        frames, cnotes = clean_frames(frames, crop, names)
         notes.extend(cnotes)
-        frames = validate_frames(frames, limits, f"{source} (after cleaning)", names)
+        cleaning = replace(cleaning, crop_box=None)
     if options.subsample:
         rng = np.random.default_rng(options.seed)
         big = [k for k, f in enumerate(frames) if len(f) > limits.working_points]
@@ -142,6 +148,11 @@ def _finish(
                 f"{limits.working_points} points to {limits.working_points} (random, seed "
                 f"{options.seed})"
             )
+    if cleaning.any:
+        frames, cnotes = clean_frames(frames, cleaning, names)
+        notes.extend(cnotes)
+    if options.cleaning.any:
+        frames = validate_frames(frames, limits, f"{source} (after cleaning)", names)
     return LoadedSequence(frames, names, source, fmt, notes, gt_vertices, gt_faces)
 
 
