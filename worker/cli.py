@@ -31,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     """Register the worker's own subcommands (`tcsr worker`)."""
-    del subparsers  # `tcsr worker` arrives with the Celery app
+    from worker.run import add_worker_command
+
+    add_worker_command(subparsers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

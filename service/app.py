@@ -1,0 +1,111 @@
+"""The FastAPI application: /api/v1 routes, error bodies, the web front end at /.
+
+`create_app(settings)` builds one service. Its lifespan migrates the database,
+requeues unfinished jobs when the broker is in-process (it lost them on
+restart), runs the stale-job reaper and, for the embedded default, one Celery
+worker thread in the same process (service.embedded).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+import solver
+from service import jobs as ops
+from service.limits import BodyLimit
+from service.routes import router
+from service.settings import Settings
+from service.state import ServiceState
+
+log = logging.getLogger("tcsr.service")
+WEB = Path(__file__).resolve().parents[1] / "web"
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "query", "path"))
+        parts.append(f"{where or 'request'}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts) or "invalid request"
+
+
+class Reaper(threading.Thread):
+    """Every `reaper_every_s`, queue again the running jobs whose heartbeat is stale."""
+
+    def __init__(self, state: ServiceState) -> None:
+        super().__init__(name="tcsr-reaper", daemon=True)
+        self.state = state
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        s = self.state.settings
+        while not self.stop.wait(s.reaper_every_s):
+            try:
+                ids = ops.requeue_stale(self.state.db, self.state.queue, s.stale_after_s)
+                for job_id in ids:
+                    log.warning("job %s: worker heartbeat stale, requeued", job_id)
+            except Exception:
+                log.exception("stale-job reaper failed")
+
+
+def create_app(settings: Settings, *, host: str | None = None,
+               embedded_worker: bool = False) -> FastAPI:
+    """A service for `settings`; `embedded_worker` runs one Celery worker thread in it."""
+    state = ServiceState(settings, host=host)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        state.db.migrate()
+        if state.queue.in_process:
+            ids = ops.requeue_unfinished(state.db, state.queue)
+            if ids:
+                log.warning("requeued %d unfinished job(s) from the last run", len(ids))
+        worker = None
+        if embedded_worker:
+            from service.embedded import EmbeddedWorker
+
+            worker = EmbeddedWorker(state.queue.app)
+            worker.start()
+            state.embedded_worker = worker
+        reaper = Reaper(state)
+        reaper.start()
+        try:
+            yield
+        finally:
+            reaper.stop.set()
+            if worker is not None:
+                worker.stop()
+            state.db.dispose()
+
+    app = FastAPI(
+        title="tcsr", version=solver.__version__, lifespan=lifespan,
+        description="Temporally consistent surface reconstruction of point-cloud sequences "
+                    "(Bednarik et al., TPAMI 2022) as a service: upload a sequence, follow "
+                    "its progress, download consistent surfaces (glTF) and correspondences.",
+        openapi_url="/api/v1/openapi.json", docs_url="/api/v1/docs", redoc_url=None,
+    )
+    app.state.tcsr = state
+
+    @app.exception_handler(HTTPException)
+    async def http_error(request: Request, exc: HTTPException) -> JSONResponse:
+        return JSONResponse({"detail": str(exc.detail)}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _validation_message(exc)}, status_code=422)
+
+    app.include_router(router)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes + 1024 * 1024)
+    web = WEB / "dist" if (WEB / "dist").is_dir() else WEB
+    if web.is_dir():
+        app.mount("/", StaticFiles(directory=web, html=True), name="web")
+    return app

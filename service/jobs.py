@@ -1,0 +1,165 @@
+"""Job operations of the API: create, cancel, restart, delete, requeue.
+
+The database row is the record of truth; the store holds the files; the queue
+carries only job ids. A job is created only after its input was validated and
+written, so a rejected upload leaves no row and no file.
+"""
+
+from __future__ import annotations
+
+import uuid
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from service.db import TERMINAL, Database, Frame, Job, JobStatus
+from service.queue import JobQueue
+from service.store import ArtifactStore
+
+
+class JobConflict(Exception):
+    """The operation does not fit the job's state (HTTP 409)."""
+
+
+def new_job_id(requested: str | None) -> str:
+    """A job id: the client's (a UUID, normalised) or a fresh uuid4; ValueError otherwise."""
+    if requested is None or requested == "":
+        return str(uuid.uuid4())
+    try:
+        return str(uuid.UUID(requested))
+    except (ValueError, AttributeError, TypeError) as exc:
+        raise ValueError(f"job_id must be a UUID, got {requested!r}") from exc
+
+
+def create_job(
+    db: Database, store: ArtifactStore, queue: JobQueue, *, job_id: str, owner: str,
+    frames: list[np.ndarray], config: dict, name: str, source: str,
+    ground_truth: dict[str, np.ndarray] | None = None,
+) -> Job:
+    """Store the input, insert the job and its frames, enqueue it; returns the row.
+
+    frames: T float32 arrays (N_k, 3), already validated. ground_truth: optional
+    {"vertices": (T, V, 3), "faces": (F, 3)}. On any failure nothing is left.
+    """
+    try:
+        store.save_frames(job_id, frames)
+        if ground_truth is not None:
+            store.write_npz(job_id, "input/ground_truth.npz", **ground_truth)
+        job = Job(
+            id=job_id, owner=owner, name=name, status=JobStatus.queued,
+            method=config["method"], preset=config["preset"], config=config, source=source,
+            n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
+            has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
+            total_iterations=int(config.get("iterations", 0)), losses={},
+        )
+        job.frames = [
+            Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],
+                  bbox_max=[float(v) for v in f.max(axis=0)])
+            for k, f in enumerate(frames)
+        ]
+        with db.session() as s:
+            s.add(job)
+        queue.enqueue(job_id)
+    except BaseException:
+        with db.session() as s:
+            row = s.get(Job, job_id)
+            if row is not None:
+                s.delete(row)
+        store.delete_job(job_id)
+        raise
+    return job
+
+
+def get_owned(s: Session, job_id: str, owner: str) -> Job | None:
+    """The job if it exists and belongs to `owner` (others' jobs look absent)."""
+    job = s.get(Job, job_id)
+    if job is None or job.owner != owner:
+        return None
+    return job
+
+
+def request_cancel(db: Database, job_id: str) -> Job:
+    """Flag a job for cancellation; a queued job is canceled at once."""
+    with db.session() as s:
+        job = s.get(Job, job_id, with_for_update=True)
+        if job.status in TERMINAL:
+            raise JobConflict(f"job is already {job.status.value}; nothing to cancel")
+        job.cancel_requested = True
+        if job.status == JobStatus.queued:
+            job.status = JobStatus.canceled
+            job.stage = "canceled"
+            job.finished_at = datetime.now(UTC)
+        return job
+
+
+def restart(db: Database, store: ArtifactStore, queue: JobQueue, job_id: str) -> Job:
+    """Queue a finished job again.
+
+    A failed or canceled job resumes from its last checkpoint (its progress is
+    kept); a succeeded job is recomputed from scratch (progress back to 0).
+    """
+    with db.session() as s:
+        job = s.get(Job, job_id, with_for_update=True)
+        if job.status not in TERMINAL:
+            raise JobConflict(f"job is {job.status.value}; only a finished job can be restarted")
+        if job.status == JobStatus.succeeded:
+            store.remove(job_id, "run")
+            store.remove(job_id, "assets")
+            job.progress = 0.0
+            job.iteration = 0
+            job.losses = {}
+            job.loss_records.clear()
+            job.metrics.clear()
+            job.maps.clear()
+        job.status = JobStatus.queued
+        job.stage = "queued"
+        job.cancel_requested = False
+        job.error = None
+        job.finished_at = None
+        job.worker = None
+    queue.enqueue(job_id)
+    return job
+
+
+def delete(db: Database, store: ArtifactStore, job_id: str) -> None:
+    """Remove a job's rows and files; a running job is asked to stop first."""
+    with db.session() as s:
+        job = s.get(Job, job_id)
+        if job is not None:
+            s.delete(job)
+    store.delete_job(job_id)
+
+
+def requeue_unfinished(db: Database, queue: JobQueue) -> list[str]:
+    """Queue every queued or running job again (embedded start: the in-memory broker
+    lost its messages). Returns the ids."""
+    with db.session() as s:
+        ids = list(s.scalars(select(Job.id).where(
+            Job.status.in_([JobStatus.queued, JobStatus.running]))))
+        if ids:
+            s.execute(update(Job).where(Job.id.in_(ids)).values(
+                status=JobStatus.queued, worker=None, stage="queued"))
+    for job_id in ids:
+        queue.enqueue(job_id)
+    return ids
+
+
+def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float) -> list[str]:
+    """Queue again the running jobs whose worker stopped beating (it died).
+
+    The worker that picks one up resumes from the last checkpoint.
+    """
+    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    with db.session() as s:
+        stale = list(s.scalars(select(Job).where(
+            Job.status == JobStatus.running, Job.heartbeat_at < cutoff).with_for_update()))
+        for job in stale:
+            job.status = JobStatus.queued
+            job.stage = "requeued"
+            job.worker = None
+        ids = [j.id for j in stale]
+    for job_id in ids:
+        queue.enqueue(job_id)
+    return ids

@@ -1,0 +1,83 @@
+"""The Celery app shared by the API (which only sends) and the workers.
+
+The API enqueues a job by task *name* (`send_task`), so service/ never imports
+worker/; workers load the task module by name through `include`. The message
+carries only the job id; the job row is the record of truth.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from celery import Celery
+
+from service.settings import Settings
+
+RUN_JOB = "tcsr.run_job"
+TASK_MODULE = "worker.tasks"
+QUEUE = "tcsr"
+_latest: list[Celery] = []
+
+
+def make_celery(settings: Settings) -> Celery:
+    """A Celery app for the broker in `settings` (memory:// = in-process)."""
+    app = Celery("tcsr", broker=settings.broker_url, include=[TASK_MODULE])
+    app.conf.update(
+        task_default_queue=QUEUE,
+        task_acks_late=True,  # a worker that dies mid-job leaves the message unacked
+        task_reject_on_worker_lost=True,
+        worker_prefetch_multiplier=1,
+        task_ignore_result=True,
+        task_serializer="json",
+        accept_content=["json"],
+        broker_connection_retry_on_startup=True,
+        broker_transport_options={"visibility_timeout": settings.visibility_timeout_s},
+        worker_hijack_root_logger=False,
+        worker_cancel_long_running_tasks_on_connection_loss=False,
+    )
+    app.tcsr_settings = settings  # the workers' tasks read their settings here
+    app.tcsr_shutdown = threading.Event()  # set when an embedded worker stops
+    _latest[:] = [app]
+    return app
+
+
+def latest_app() -> Celery | None:
+    """The Celery app made last in this process (a task's `self.app` can be Celery's
+    default app in a worker thread; the tasks find their settings through this)."""
+    return _latest[0] if _latest else None
+
+
+class JobQueue:
+    """Sends job ids to the workers; counts what waits in the broker."""
+
+    def __init__(self, settings: Settings, app: Celery | None = None) -> None:
+        self.settings = settings
+        self.app = app or make_celery(settings)
+
+    @property
+    def in_process(self) -> bool:
+        """True when the broker is Celery's in-memory transport (embedded default)."""
+        return self.settings.broker_url.startswith("memory")
+
+    def enqueue(self, job_id: str) -> None:
+        """Queue `tcsr.run_job(job_id)`."""
+        self.app.send_task(RUN_JOB, args=[job_id], queue=QUEUE)
+
+    def length(self) -> int | None:
+        """Messages waiting in the broker's queue (None when it cannot be asked)."""
+        try:
+            with self.app.connection_for_write() as conn:
+                _, count, _ = conn.default_channel.queue_declare(queue=QUEUE, passive=True)
+                return int(count)
+        except Exception:
+            return None
+
+    def workers(self, timeout: float = 0.5) -> list[str]:
+        """Names of the workers that answer a ping (empty when none answers)."""
+        if self.in_process:
+            return []
+        try:
+            replies = self.app.control.ping(timeout=timeout) or []
+        except Exception:
+            return []
+        return sorted(name for reply in replies for name in reply)

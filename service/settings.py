@@ -1,0 +1,86 @@
+"""One settings object for the service and the workers (env prefix TCSR_).
+
+Defaults give the embedded set-up: SQLite file and artifact directory under
+`data_dir`, Celery's in-memory broker, no auth on loopback. For scale set
+TCSR_DATABASE_URL (PostgreSQL), TCSR_BROKER_URL (Redis) and a shared
+TCSR_DATA_DIR on every machine.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the API and the workers read from the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="TCSR_", extra="ignore")
+
+    data_dir: Path = Field(Path("data"), description="artifact store root (inputs, runs, GLBs)")
+    database_url: str = Field("", description="SQLAlchemy URL; default sqlite:///DATA_DIR/tcsr.db")
+    broker_url: str = Field("memory://", description="Celery broker; memory:// = in-process")
+    host: str = "127.0.0.1"
+    port: int = 8000
+    auth: Literal["auto", "on", "off"] = Field(
+        "auto", description="auto: no auth when listening on loopback only, tokens otherwise")
+    tokens: str = Field("", description="API tokens, 'user:token,user2:token2'")
+    device: str = Field("auto", description="solver device for workers (auto, cpu, cuda)")
+    # limits
+    max_upload_bytes: int = 512 * 1024**2
+    max_frames: int = 1000
+    max_points: int = 1_000_000
+    max_iterations: int = 1_000_000
+    max_active_jobs_per_user: int = 100
+    # worker behaviour
+    progress_every_s: float = 1.0
+    heartbeat_every_s: float = 5.0
+    stale_after_s: float = 120.0
+    reaper_every_s: float = 30.0
+    visibility_timeout_s: int = 7 * 24 * 3600
+    events_poll_s: float = 0.5
+
+    def resolved_database_url(self) -> str:
+        """The database URL, defaulting to a SQLite file in the data directory."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'tcsr.db').resolve()}"
+
+    def token_map(self) -> dict[str, str]:
+        """token -> user name, parsed from `tokens`; raises ValueError on a bad entry."""
+        out: dict[str, str] = {}
+        for entry in filter(None, (e.strip() for e in self.tokens.split(","))):
+            user, sep, token = entry.partition(":")
+            if not sep or not user or not token:
+                raise ValueError(f"TCSR_TOKENS entry {entry!r} is not 'user:token'")
+            out[token] = user
+        return out
+
+    def auth_enabled(self, host: str | None = None) -> bool:
+        """Whether requests need a token: `auth`, or for auto, whether host is non-loopback."""
+        if self.auth == "on":
+            return True
+        if self.auth == "off":
+            return False
+        return not is_loopback(host or self.host)
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and localhost."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (read once from the environment)."""
+    return Settings()

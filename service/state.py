@@ -1,0 +1,125 @@
+"""What the API's routes share: settings, database, store, queue, auth, caches."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+from fastapi import Request
+
+from service.auth import Authenticator
+from service.db import CorrespondenceMap, Database
+from service.queue import JobQueue
+from service.settings import Settings
+from service.store import ArtifactStore
+
+
+class ServiceState:
+    """One service instance: its settings and the objects built from them."""
+
+    def __init__(self, settings: Settings, *, host: str | None = None) -> None:
+        self.settings = settings
+        self.db = Database(settings.resolved_database_url())
+        self.store = ArtifactStore(settings.data_dir)
+        self.queue = JobQueue(settings)
+        self.auth = Authenticator(settings.auth_enabled(host), settings.token_map(), self.db)
+        self.embedded_worker: Any = None  # set by `tcsr serve` when it runs one
+        self._cache: OrderedDict[str, dict[str, Any]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ assets
+    def list_assets(self, job_id: str) -> list[str]:
+        """Asset names present under the job's assets/ folder (frames in order)."""
+        root = self.store.path(job_id, "assets")
+        if not root.is_dir():
+            return []
+        names = [p.relative_to(root).as_posix() for p in root.rglob("*")
+                 if p.is_file() and not p.name.startswith(".part-")]
+        return sorted(names, key=lambda n: (n.count("/"), len(n), n))
+
+    def _arrays(self, job_id: str) -> dict[str, Any]:
+        """Surface grid, inputs and maps of a finished job (a small LRU cache)."""
+        with self._lock:
+            if job_id in self._cache:
+                self._cache.move_to_end(job_id)
+                return self._cache[job_id]
+        with np.load(self.store.path(job_id, "assets/surface.npz")) as z:
+            grid = np.asarray(z["grid"])
+        with np.load(self.store.path(job_id, "assets/input.npz")) as z:
+            n = len([k for k in z.files if k.startswith("points_")])
+            inputs = [np.asarray(z[f"points_{k}"]) for k in range(n)]
+        with self.db.session() as s:
+            rows = sorted(s.query(CorrespondenceMap).filter_by(job_id=job_id).all(),
+                          key=lambda r: r.frame)
+            patches = [np.frombuffer(r.patch, dtype="<i2") for r in rows]
+            uvs = [np.frombuffer(r.uv, dtype="<u2").reshape(-1, 2).astype(np.float32) / 65535.0
+                   for r in rows]
+        offsets = np.concatenate([[0], np.cumsum([len(p) for p in patches])]).astype(np.int64)
+        from solver.correspondence import CorrespondenceMaps
+
+        maps = CorrespondenceMaps(offsets=offsets,
+                                  patch=np.concatenate(patches).astype(np.int16),
+                                  uv=np.concatenate(uvs).astype(np.float32))
+        entry = {"grid": grid, "inputs": inputs, "maps": maps}
+        with self._lock:
+            self._cache[job_id] = entry
+            while len(self._cache) > 4:
+                self._cache.popitem(last=False)
+        return entry
+
+    def forget(self, job_id: str) -> None:
+        """Drop a job from the cache (deleted or restarted)."""
+        with self._lock:
+            self._cache.pop(job_id, None)
+
+    def correspondences(self, job_id: str, source: int, target: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """(N_source, 3) points on surface `target`, (N_source,) nearest input indices there."""
+        from solver.correspondence import map_frame
+
+        a = self._arrays(job_id)
+        return map_frame(a["maps"], a["grid"], a["inputs"], source, target)
+
+    # ------------------------------------------------------------------ samples
+    def samples(self) -> dict[str, str]:
+        """Sample name -> description (solver.samples)."""
+        from solver import samples
+
+        docs = getattr(samples, "DESCRIPTIONS", {})
+        return {name: docs.get(name, f"synthetic '{name}' sequence with ground truth")
+                for name in samples.SAMPLES}
+
+    def sample_names(self) -> list[str]:
+        return list(self.samples())
+
+    def make_sample(self, name: str, options: dict[str, Any]
+                    ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+        """The frames of a sample and its ground truth {vertices (T, V, 3), faces (F, 3)}."""
+        from solver.samples import make_sample
+
+        allowed = {"n_frames", "n_points", "rotate", "noise", "seed"}
+        unknown = set(options) - allowed
+        if unknown:
+            raise ValueError(f"unknown option(s) {sorted(unknown)}; use {sorted(allowed)}")
+        sample = make_sample(name, **options)
+        return sample.frames, {"vertices": sample.gt_vertices, "faces": sample.faces}
+
+    # ------------------------------------------------------------------ info
+    def queue_length(self) -> int | None:
+        return self.queue.length()
+
+    def worker_names(self) -> list[str]:
+        if self.embedded_worker is not None:
+            return [self.embedded_worker.hostname]
+        return self.queue.workers()
+
+    def device_report(self) -> str:
+        """The device the embedded worker would use, or what workers are told to use."""
+        return self.settings.device
+
+
+def get_state(request: Request) -> ServiceState:
+    """The ServiceState of the app handling the request (a FastAPI dependency)."""
+    return request.app.state.tcsr

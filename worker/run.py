@@ -1,0 +1,47 @@
+"""`tcsr worker`: a Celery worker consuming the tcsr queue."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+
+
+def add_worker_command(subparsers: argparse._SubParsersAction) -> None:
+    """Register `tcsr worker` on the tcsr parser."""
+    p = subparsers.add_parser(
+        "worker", help="run a Celery worker that executes reconstruction jobs",
+        description="A Celery worker for the jobs of a tcsr service. Set TCSR_BROKER_URL "
+                    "(Redis), TCSR_DATABASE_URL (PostgreSQL) and TCSR_DATA_DIR (the shared "
+                    "artifact store) to the same values as the API's.")
+    p.add_argument("--concurrency", type=int, default=1,
+                   help="jobs run at once (solo pool for 1, prefork otherwise)")
+    p.add_argument("--device", default=None, help="solver device: auto, cpu, cuda")
+    p.add_argument("--hostname", default=None, help="Celery node name (default tcsr@HOST)")
+    p.add_argument("--loglevel", default="INFO")
+    p.set_defaults(handler=run_worker)
+
+
+def run_worker(args: argparse.Namespace) -> int:
+    """Start the worker (blocks until it is stopped)."""
+    if args.device:
+        os.environ["TCSR_DEVICE"] = args.device
+    from service.settings import get_settings
+
+    settings = get_settings()
+    if settings.broker_url.startswith("memory"):
+        print("tcsr worker: TCSR_BROKER_URL is memory:// (in-process); a separate worker "
+              "needs a shared broker such as redis://HOST:6379/0")
+        return 2
+    logging.basicConfig(level=args.loglevel.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from worker.app import app
+
+    argv = ["worker", "--loglevel", args.loglevel, "-Q", app.conf.task_default_queue,
+            "--without-gossip", "--without-mingle",
+            "--pool", "solo" if args.concurrency == 1 else "prefork",
+            "--concurrency", str(args.concurrency)]
+    if args.hostname:
+        argv += ["--hostname", args.hostname]
+    app.worker_main(argv)
+    return 0

@@ -1,0 +1,338 @@
+"""The Celery task `tcsr.run_job`: a thin wrapper that runs the solver on one job.
+
+It claims the job row (so a redelivered or duplicated message does no harm),
+runs `solver.api.run_reconstruction` with callbacks that write progress to the
+row (at most every `progress_every_s`) and check the cancel flag, beats a
+heartbeat, resumes from the run folder's checkpoint when there is one, then
+writes the assets (GLBs, NPZ copies), the correspondence maps and the metrics,
+and marks the job done, all in one transaction.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import numpy as np
+from celery import Celery, shared_task
+from sqlalchemy import delete
+
+from service.db import (
+    TERMINAL,
+    CorrespondenceMap,
+    Database,
+    Job,
+    JobStatus,
+    LossRecord,
+    Metric,
+)
+from service.queue import RUN_JOB, latest_app
+from service.settings import Settings, get_settings
+from service.store import ArtifactStore
+
+log = logging.getLogger("tcsr.worker")
+COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "report.json")
+
+
+@dataclass
+class WorkerContext:
+    """What a worker process needs: settings, database, store (one per Celery app)."""
+
+    settings: Settings
+    db: Database
+    store: ArtifactStore
+    shutdown: threading.Event
+
+
+_contexts: dict[int, WorkerContext] = {}
+_contexts_lock = threading.Lock()
+
+
+def context(app: Celery) -> WorkerContext:
+    """The WorkerContext of a Celery app (settings from app.tcsr_settings)."""
+    if getattr(app, "tcsr_settings", None) is None:
+        app = latest_app() or app
+    with _contexts_lock:
+        ctx = _contexts.get(id(app))
+        if ctx is None:
+            settings = getattr(app, "tcsr_settings", None) or get_settings()
+            db = Database(settings.resolved_database_url())
+            db.migrate()
+            ctx = WorkerContext(settings, db, ArtifactStore(settings.data_dir),
+                                getattr(app, "tcsr_shutdown", None) or threading.Event())
+            _contexts[id(app)] = ctx
+        return ctx
+
+
+def now() -> datetime:
+    return datetime.now(UTC)
+
+
+class LostJob(Exception):
+    """The job was deleted or taken over by another worker while this one ran it."""
+
+
+class JobRunner:
+    """Runs one job on this worker; see the module docstring."""
+
+    def __init__(self, ctx: WorkerContext, job_id: str, worker_name: str) -> None:
+        self.ctx = ctx
+        self.job_id = job_id
+        self.me = f"{worker_name}:{os.getpid()}:{threading.get_ident()}"
+        self._last_write = 0.0
+        self._last_check = 0.0
+        self._stop_reason: str | None = None
+        self._history: list[dict[str, Any]] = []
+        self._pending: Any = None
+        self._beat_stop = threading.Event()
+
+    # ---------------------------------------------------------------- claiming
+    def claim(self) -> Job | None:
+        """Take the job if it is ours to run; None for a duplicate or a finished job."""
+        stale = now() - timedelta(seconds=self.ctx.settings.stale_after_s)
+        with self.ctx.db.session() as s:
+            job = s.get(Job, self.job_id, with_for_update=True)
+            if job is None:
+                log.info("job %s: gone, nothing to do", self.job_id)
+                return None
+            if job.status in TERMINAL:
+                log.info("job %s: already %s, message ignored", self.job_id, job.status.value)
+                return None
+            if job.status == JobStatus.running and job.heartbeat_at and job.heartbeat_at > stale:
+                log.info("job %s: running on %s, duplicate ignored", self.job_id, job.worker)
+                return None
+            if job.cancel_requested:
+                job.status, job.stage, job.finished_at = JobStatus.canceled, "canceled", now()
+                return None
+            job.status = JobStatus.running
+            job.stage = "starting" if job.attempts == 0 else "resuming"
+            job.worker = self.me
+            job.attempts += 1
+            job.heartbeat_at = now()
+            job.started_at = job.started_at or now()
+            job.error = None
+            return job
+
+    # ---------------------------------------------------------------- callbacks
+    def _own(self, s) -> Job:
+        job = s.get(Job, self.job_id, with_for_update=True)
+        if job is None or job.worker != self.me:
+            raise LostJob(self.job_id)
+        return job
+
+    def progress(self, p: Any) -> None:
+        """Progress callback of the solver (solver.api.Progress)."""
+        entry = {"iteration": int(p.iteration), "elapsed_s": float(p.elapsed_s),
+                 "losses": {k: float(v) for k, v in (p.losses or {}).items()}}
+        if entry["losses"]:
+            self._history.append(entry)
+        self._pending = p
+        if time.monotonic() - self._last_write >= self.ctx.settings.progress_every_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the latest progress and the buffered loss history to the row."""
+        p = self._pending
+        if p is None and not self._history:
+            return
+        try:
+            with self.ctx.db.session() as s:
+                job = self._own(s)
+                if p is not None:
+                    pct = 99.0 * min(max(float(p.fraction), 0.0), 1.0)
+                    job.progress = max(job.progress, round(pct, 3))  # never goes down
+                    job.stage = str(p.stage)
+                    job.iteration = int(p.iteration)
+                    job.total_iterations = int(p.total)
+                    if p.losses:
+                        job.losses = {k: float(v) for k, v in p.losses.items()}
+                    job.elapsed_s = float(p.elapsed_s)
+                    job.eta_s = None if p.eta_s is None else float(p.eta_s)
+                job.heartbeat_at = now()
+                if self._history:
+                    # after a resume the solver repeats iterations past the checkpoint:
+                    # replace those rows rather than duplicating them
+                    first = min(h["iteration"] for h in self._history)
+                    s.execute(delete(LossRecord).where(LossRecord.job_id == self.job_id,
+                                                       LossRecord.iteration >= first))
+                    s.flush()
+                    by_iter = {h["iteration"]: h for h in self._history}
+                    s.add_all(LossRecord(job_id=self.job_id, **h) for h in by_iter.values())
+        except LostJob:
+            self._stop_reason = "lost"
+        self._history.clear()
+        self._pending = None
+        self._last_write = time.monotonic()
+
+    def should_stop(self) -> bool:
+        """Stop callback of the solver: cancel flag, job deleted or taken over, shutdown."""
+        if self._stop_reason is not None:
+            return True
+        if self.ctx.shutdown.is_set():
+            self._stop_reason = "shutdown"
+            return True
+        if time.monotonic() - self._last_check < 0.5:
+            return False
+        self._last_check = time.monotonic()
+        with self.ctx.db.session() as s:
+            job = s.get(Job, self.job_id)
+            if job is None or job.worker != self.me:
+                self._stop_reason = "lost"
+            elif job.cancel_requested:
+                self._stop_reason = "canceled"
+        return self._stop_reason is not None
+
+    def _beat(self) -> None:
+        while not self._beat_stop.wait(self.ctx.settings.heartbeat_every_s):
+            try:
+                with self.ctx.db.session() as s:
+                    self._own(s).heartbeat_at = now()
+            except LostJob:
+                self._stop_reason = "lost"
+                return
+            except Exception:
+                log.exception("job %s: heartbeat failed", self.job_id)
+
+    # ---------------------------------------------------------------- running
+    def run(self) -> str:
+        """Run the job to its end; returns the final status (or 'skipped'/'lost')."""
+        job = self.claim()
+        if job is None:
+            return "skipped"
+        beat = threading.Thread(target=self._beat, name=f"beat-{self.job_id[:8]}", daemon=True)
+        beat.start()
+        try:
+            return self._run(job)
+        finally:
+            self._beat_stop.set()
+            beat.join(5)
+
+    def _run(self, job: Job) -> str:
+        from solver.api import Cancelled, run_reconstruction
+        from solver.config import SolverConfig
+
+        store = self.ctx.store
+        outdir = store.path(self.job_id, "run")
+        outdir.mkdir(parents=True, exist_ok=True)
+        try:
+            frames = store.load_frames(self.job_id)
+            config = SolverConfig.from_dict(job.config)
+            report = run_reconstruction(
+                frames, config, outdir, progress=self.progress, should_stop=self.should_stop,
+                resume=True, device=self.ctx.settings.device)
+            self.flush()
+            if self._stop_reason == "lost":
+                return "lost"
+            self._set_stage("writing assets")
+            self.write_assets(outdir)
+            metrics = self.metrics(outdir) if job.has_ground_truth else {}
+            return self.finish(report, metrics)
+        except Cancelled:
+            self.flush()
+            return self._stopped()
+        except LostJob:
+            return "lost"
+        except Exception as exc:
+            log.exception("job %s failed", self.job_id)
+            return self._fail(f"{type(exc).__name__}: {exc}")
+
+    def _set_stage(self, stage: str) -> None:
+        with self.ctx.db.session() as s:
+            job = self._own(s)
+            job.stage = stage
+            job.heartbeat_at = now()
+
+    def _stopped(self) -> str:
+        reason = self._stop_reason or "canceled"
+        if reason == "canceled":
+            with self.ctx.db.session() as s:
+                job = self._own(s)
+                job.status, job.stage, job.finished_at = JobStatus.canceled, "canceled", now()
+                job.eta_s = None
+            return "canceled"
+        if reason == "shutdown":  # leave it unfinished: the next start resumes it
+            with self.ctx.db.session() as s:
+                job = self._own(s)
+                job.status, job.stage, job.worker = JobStatus.queued, "interrupted", None
+        return reason
+
+    def _fail(self, message: str) -> str:
+        try:
+            with self.ctx.db.session() as s:
+                job = self._own(s)
+                job.status, job.stage, job.finished_at = JobStatus.failed, "failed", now()
+                job.error = message[:4000]
+                job.eta_s = None
+        except LostJob:
+            return "lost"
+        return "failed"
+
+    def write_assets(self, outdir) -> None:
+        """GLBs (one per frame, one animated) and copies of the solver's files, atomically."""
+        from solver.gltf import animation_glb, frame_glb
+
+        store = self.ctx.store
+        with np.load(outdir / "surface.npz") as z:
+            grid, uv_axis, patch_ok = z["grid"], z["uv_axis"], z["patch_ok"]
+        for k in range(grid.shape[0]):
+            if self.ctx.shutdown.is_set():
+                raise LostJob(self.job_id)
+            store.write_bytes(self.job_id, f"assets/frames/{k}.glb",
+                              frame_glb(grid[k], uv_axis, patch_ok))
+        store.write_bytes(self.job_id, "assets/animation.glb",
+                          animation_glb(grid, uv_axis, patch_ok))
+        for name in COPIED:
+            if (outdir / name).is_file():
+                store.copy_in(self.job_id, f"assets/{name}", outdir / name)
+
+    def metrics(self, outdir) -> dict[str, float]:
+        """The EVALUATION.md metrics against the uploaded ground truth."""
+        from solver.evaluation import evaluate_atlas, normalisation
+
+        with np.load(self.ctx.store.path(self.job_id, "input/ground_truth.npz")) as z:
+            gt = z["vertices"].astype(np.float64)
+        with np.load(outdir / "reconstruction.npz") as z:
+            pred = z["points"].astype(np.float64)
+        centre, scale = normalisation(gt[0])
+        scores = evaluate_atlas((pred - centre) / scale, (gt - centre) / scale)
+        return {k: float(v) for k, v in scores.as_dict().items() if v is not None}
+
+    def finish(self, report: dict, metrics: dict[str, float]) -> str:
+        """Maps, metrics and the final state in one transaction."""
+        with np.load(self.ctx.store.path(self.job_id, "run/correspondences.npz")) as z:
+            offsets, patch, uv = z["offsets"], z["patch"], z["uv"]
+        with self.ctx.db.session() as s:
+            job = self._own(s)
+            s.execute(delete(CorrespondenceMap).where(CorrespondenceMap.job_id == self.job_id))
+            s.execute(delete(Metric).where(Metric.job_id == self.job_id))
+            s.flush()
+            for k in range(len(offsets) - 1):
+                a, b = int(offsets[k]), int(offsets[k + 1])
+                q = np.round(np.clip(uv[a:b], 0.0, 1.0) * 65535.0).astype("<u2")
+                s.add(CorrespondenceMap(job_id=self.job_id, frame=k, n_points=b - a,
+                                        patch=patch[a:b].astype("<i2").tobytes(),
+                                        uv=q.tobytes()))
+            s.add_all(Metric(job_id=self.job_id, name=n, value=v) for n, v in metrics.items())
+            job.status, job.stage, job.progress = JobStatus.succeeded, "done", 100.0
+            job.finished_at = now()
+            job.eta_s = 0.0
+            job.device = str(report.get("device", "")) or None
+            if report.get("wall_s") is not None:
+                job.elapsed_s = max(job.elapsed_s, float(report["wall_s"]))
+        return "succeeded"
+
+
+@shared_task(name=RUN_JOB, bind=True, acks_late=True, reject_on_worker_lost=True,
+             ignore_result=True)
+def run_job(self, job_id: str) -> str:
+    """Run job `job_id` (the message carries only the id; the row has the rest)."""
+    ctx = context(self.app)
+    result = JobRunner(ctx, job_id, self.request.hostname or "worker").run()
+    log.info("job %s: %s", job_id, result)
+    return result
+
