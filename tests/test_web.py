@@ -42,7 +42,13 @@ DIST = ROOT / "web" / "dist" / "index.html"
 SAMPLE = "cylinder"
 SAMPLE_FRAMES = 4
 SAMPLE_POINTS = 400
-SAMPLE_ITERATIONS = 30
+SAMPLE_ITERATIONS = 300
+# A small network with a high learning rate: the patches open up into visible sheets
+# within a few hundred iterations (seconds on one core). Typed into "All parameters".
+TINY = {"n_patches": "4", "code_size": "32", "encoder_widths": "16, 32",
+        "decoder_widths": "32, 32", "points_per_frame": "300", "atlas_points": "200",
+        "eval_points": "400", "rigid_copies": "2", "mesh_resolution": "10",
+        "learning_rate": "0.01", "log_every": "10"}
 BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
 
 # Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.
@@ -162,6 +168,9 @@ def sample_job(server: str, browser) -> dict:
         pg.wait_for_selector(f"[data-testid=sample-{SAMPLE}]", timeout=30_000)
         _shot(pg, "1-submit")
         pg.fill("#param-iterations", str(SAMPLE_ITERATIONS))
+        pg.click("details > summary")
+        for name, value in TINY.items():
+            pg.fill(f"#param-{name}", value)
         pg.fill("[data-testid=sample-frames]", str(SAMPLE_FRAMES))
         pg.fill("[data-testid=sample-points]", str(SAMPLE_POINTS))
         pg.click(f"[data-testid=sample-{SAMPLE}]")
@@ -326,3 +335,28 @@ def test_api_errors_reach_the_page_as_messages(server: str, page, tmp_path: Path
     page.locator("[data-testid=message-error]").first.wait_for(timeout=10_000)
     assert "no job" in page.locator("[data-testid=message-error]").first.inner_text().lower()
     _shot(page, "9-error-no-job")
+
+
+def test_open_a_glb_page_shows_downloaded_files(server: str, sample_job: dict, page,
+                                                tmp_path: Path) -> None:
+    base = f"{server}/api/v1/jobs/{sample_job['id']}/assets"
+    for name in ("animation.glb", "input.npz"):
+        r = httpx.get(f"{base}/{name}", timeout=30)
+        assert r.status_code == 200, r.text
+        (tmp_path / name).write_bytes(r.content)
+    page.goto(f"{server}/#/view")
+    page.set_input_files("input.pick",
+                         [str(tmp_path / "input.npz"), str(tmp_path / "animation.glb")])
+    page.wait_for_function("window.tcsrViewer && tcsrViewer.ready && tcsrViewer.pointClouds",
+                           timeout=30_000)
+    assert page.evaluate("tcsrViewer.morphTargetCount") == SAMPLE_FRAMES
+    sizes = page.evaluate("tcsrViewer.pointClouds.map(c => c.length / 3)")
+    assert sizes == [SAMPLE_POINTS] * SAMPLE_FRAMES
+    assert _foreground(_pixels(page)).mean() > 0.02
+    # A file that is not a GLB gets a message, not a blank page.
+    junk = tmp_path / "broken.glb"
+    junk.write_bytes(b"not a glb at all")
+    page.set_input_files("input.pick", [str(junk)])
+    msg = page.locator("[data-testid=message-error]").first
+    msg.wait_for(timeout=10_000)
+    assert "broken.glb" in msg.inner_text()

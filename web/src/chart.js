@@ -71,12 +71,16 @@ export class LossChart {
       if (y > 0) { y0 = Math.min(y0, y); y1 = Math.max(y1, y); }
     }
     if (!Number.isFinite(y0)) { y0 = 1e-6; y1 = 1; }
-    const ly0 = Math.floor(Math.log10(y0)), ly1 = Math.max(ly0 + 1, Math.ceil(Math.log10(y1)));
-    if (x1 <= x0) x1 = x0 + 1;
+    // At most 8 decades below the largest value: a loss that starts near zero
+    // (metric consistency of an untrained atlas) must not flatten the others.
+    const ly1 = Math.ceil(Math.log10(y1));
+    const ly0 = Math.min(ly1 - 1, Math.max(Math.floor(Math.log10(y0)), ly1 - 8));
+    if (x1 <= x0) { x0 = Math.max(0, x0 - 1); x1 = x0 + 2; }
     const X = (x) => pad.l + ((x - x0) / (x1 - x0)) * (w - pad.l - pad.r);
     const Y = (y) => pad.t + (1 - (Math.log10(Math.max(y, 10 ** ly0)) - ly0) / (ly1 - ly0)) * (h - pad.t - pad.b);
     ctx.strokeStyle = "#dee2e6"; ctx.fillStyle = "#495057"; ctx.lineWidth = 1;
-    for (let e = ly0; e <= ly1; e++) {
+    const every = Math.max(1, Math.ceil((ly1 - ly0) / 6));
+    for (let e = ly0; e <= ly1; e += every) {
       ctx.beginPath(); ctx.moveTo(pad.l, Y(10 ** e)); ctx.lineTo(w - pad.r, Y(10 ** e)); ctx.stroke();
       ctx.fillText(`1e${e}`, 8, Y(10 ** e) + 4);
     }
@@ -96,6 +100,7 @@ export class LossChart {
       ctx.strokeStyle = col; ctx.lineWidth = 1.6; ctx.beginPath();
       s.forEach(([x, y], j) => (j ? ctx.lineTo(X(x), Y(y)) : ctx.moveTo(X(x), Y(y))));
       ctx.stroke();
+      if (s.length < 3) for (const [x, y] of s) { ctx.beginPath(); ctx.arc(X(x), Y(y), 3, 0, 2 * Math.PI); ctx.fill(); }
     });
   }
 }

@@ -39,6 +39,17 @@ export function assetLinks(job) {
   return out;
 }
 
+/** input.npz (points_k (N_k, 3) per frame, or points (T, N, 3)) -> Array of Float32Array. */
+export function pointCloudsOf(npz) {
+  const clouds = [];
+  for (let k = 0; npz.has(`points_${k}`); k++) clouds.push(Float32Array.from(npz.get(`points_${k}`).data));
+  if (!clouds.length && npz.has("points")) {
+    const { data, shape } = npz.get("points");
+    for (let k = 0; k < shape[0]; k++) clouds.push(Float32Array.from(data.subarray(k * shape[1] * 3, (k + 1) * shape[1] * 3)));
+  }
+  return clouds;
+}
+
 export function frameCountOf(job) {
   const v = job?.n_frames ?? job?.frames ?? job?.frame_count ?? job?.input?.frames ?? job?.sequence?.frames;
   return Number.isFinite(Number(v)) && !Array.isArray(v) ? Number(v) : Array.isArray(v) ? v.length : null;
@@ -167,8 +178,11 @@ export function renderJob(root, id) {
     root.querySelectorAll(".result").forEach((s) => (s.hidden = false));
     $(".metrics-host").innerHTML = metricsTable(job.metrics);
     const links = assetLinks(job);
-    $(".downloads").innerHTML = Object.entries(links).map(([name, url]) =>
-      `<li><a href="${esc(url)}" download="${esc(name.replace(/\//g, "_"))}">${esc(ASSET_LABELS[name] || name)}</a> <small class="muted">${esc(name)}</small></li>`).join("");
+    const order = Object.keys(ASSET_LABELS);
+    const rank = (n) => (order.includes(n) ? order.indexOf(n) : order.length + Number(/\d+/.exec(n)?.[0] ?? 0));
+    const label = (n) => ASSET_LABELS[n] || (/^frames\/(\d+)\.glb$/.test(n) ? `Frame ${Number(/\d+/.exec(n)[0]) + 1} surface (GLB)` : n);
+    $(".downloads").innerHTML = Object.entries(links).sort(([a], [b]) => rank(a) - rank(b)).map(([name, url]) =>
+      `<li><a href="${esc(url)}" download="${esc(name.replace(/\//g, "_"))}">${esc(label(name))}</a> <small class="muted">${esc(name)}</small></li>`).join("");
     const status = $(".viewer-status");
     viewer = createViewerPanel($(".viewer-host"));
     status.textContent = "Downloading the animated surface…";
@@ -184,13 +198,7 @@ export function renderJob(root, id) {
       return;
     }
     try {
-      const npz = await parseNpz(await fetchBinary(links["input.npz"] || `${API}/jobs/${encodeURIComponent(id)}/assets/input.npz`));
-      const clouds = [];
-      for (let k = 0; npz.has(`points_${k}`); k++) clouds.push(npz.get(`points_${k}`).data);
-      if (!clouds.length && npz.has("points")) {
-        const { data, shape } = npz.get("points");
-        for (let k = 0; k < shape[0]; k++) clouds.push(data.subarray(k * shape[1] * 3, (k + 1) * shape[1] * 3));
-      }
+      const clouds = pointCloudsOf(await parseNpz(await fetchBinary(links["input.npz"] || `${API}/jobs/${encodeURIComponent(id)}/assets/input.npz`)));
       if (clouds.length) viewer.setPointClouds(clouds);
     } catch (err) {
       status.textContent += ` The input point clouds could not be loaded (${err.message}).`;

@@ -14,6 +14,11 @@ export function elapsedOf(job) {
   return ((end ? Date.parse(end) : Date.now()) - Date.parse(start)) / 1000;
 }
 
+/** When the job was created (ISO string) or null. */
+export function createdOf(job) {
+  return job?.timings?.created_at || job?.created_at || null;
+}
+
 export function etaOf(job) {
   if (TERMINAL.has(job?.status)) return null;
   const v = job?.eta_s ?? job?.estimated_time_left_s ?? job?.timings?.eta_s;
@@ -86,8 +91,8 @@ export function renderJobs(root) {
           <br><small class="muted">${esc(j.stage || "")}</small></td>
         <td>${formatDuration(elapsedOf(j))}</td>
         <td>${formatDuration(etaOf(j))}</td>
-        <td><small>${j.created_at ? esc(new Date(j.created_at).toLocaleString()) : ""}</small></td>
-        <td class="actions">${actionButtons(j)}</td>
+        <td><small>${createdOf(j) ? esc(new Date(createdOf(j)).toLocaleString()) : ""}</small></td>
+        <td class="row-actions">${actionButtons(j)}</td>
       </tr>`).join("") : `<tr><td colspan="7" class="muted">No jobs yet. <a href="#/">Submit a sequence.</a></td></tr>`;
     wireActions(body, () => refresh());
     const pager = root.querySelector(".pager");

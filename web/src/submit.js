@@ -86,6 +86,11 @@ function fieldInput(name, spec, value) {
 }
 
 export async function renderSubmit(root, info) {
+  // Load what the form needs first, so that the form appears only once it works.
+  root.innerHTML = `<p class="muted">Loading the parameters…</p>`;
+  const route = location.hash;
+  const [fields, params, samples] = await Promise.all([uploadFields(), solverParameters(), listSamples()]);
+  if (location.hash !== route) return; // the user went elsewhere meanwhile
   root.innerHTML = `
     <section class="card">
       <h1>Reconstruct a point-cloud sequence</h1>
@@ -114,9 +119,6 @@ export async function renderSubmit(root, info) {
   const $ = (s) => root.querySelector(s);
   let chosen = []; // [{file, path}]
   let sample = null; // name of a server-side sample
-  const fields = await uploadFields();
-  const params = await solverParameters();
-  const samples = await listSamples();
 
   // Parameters: the solver's tunables; the API form's own scalar fields too.
   const specs = {};

@@ -1,5 +1,7 @@
-// "Open a GLB": the viewer on a local file, no server round trip.
+// "Open a GLB": the viewer on local files (animation.glb, optionally input.npz), no server.
 
+import { pointCloudsOf } from "./job.js";
+import { parseNpz } from "./npz.js";
 import { createViewerPanel } from "./viewer.js";
 import { showMessage } from "./ui.js";
 
@@ -7,22 +9,33 @@ export function renderView(root) {
   root.innerHTML = `
     <section class="card">
       <h1>Open an animated GLB</h1>
-      <p class="muted">Look at a tcsr result (animation.glb) from your disk: drop it here or
-        <label class="linklike">choose it<input type="file" class="pick" accept=".glb" hidden></label>.</p>
+      <p class="muted">Look at a tcsr result from your disk: drop its animation.glb (and, for the
+        point overlay, its input.npz) here or
+        <label class="linklike">choose them<input type="file" class="pick" accept=".glb,.npz" multiple hidden></label>.</p>
       <div class="viewer-host dropzone-viewer"></div>
       <p class="viewer-status muted" data-testid="viewer-status"></p>
     </section>`;
   const viewer = createViewerPanel(root.querySelector(".viewer-host"));
-  const open = async (file) => {
-    try {
-      await viewer.load(await file.arrayBuffer());
-      root.querySelector(".viewer-status").textContent =
-        `${file.name}: ${viewer.frameCount} frames, ${viewer.morphTargetCount} morph targets, ${viewer.patchCount} patches.`;
-    } catch (err) { showMessage(`${file.name}: ${err.message}`); }
+  const status = root.querySelector(".viewer-status");
+  const open = async (files) => {
+    const list = [...files].sort((a, b) => (a.name.endsWith(".glb") ? -1 : 1) - (b.name.endsWith(".glb") ? -1 : 1));
+    for (const file of list) {
+      try {
+        if (/\.npz$/i.test(file.name)) {
+          const clouds = pointCloudsOf(await parseNpz(await file.arrayBuffer()));
+          if (!clouds.length) throw new Error("no points_0, points_1, … (or points) arrays in it");
+          viewer.setPointClouds(clouds);
+          status.textContent += ` ${file.name}: ${clouds.length} point clouds.`;
+        } else {
+          await viewer.load(await file.arrayBuffer());
+          status.textContent = `${file.name}: ${viewer.frameCount} frames, ${viewer.morphTargetCount} morph targets, ${viewer.patchCount} patches.`;
+        }
+      } catch (err) { showMessage(`${file.name}: ${err.message}`); }
+    }
   };
-  root.querySelector(".pick").addEventListener("change", (e) => e.target.files[0] && open(e.target.files[0]));
+  root.querySelector(".pick").addEventListener("change", (e) => open(e.target.files));
   const host = root.querySelector(".viewer-host");
   host.addEventListener("dragover", (e) => e.preventDefault());
-  host.addEventListener("drop", (e) => { e.preventDefault(); if (e.dataTransfer.files[0]) open(e.dataTransfer.files[0]); });
+  host.addEventListener("drop", (e) => { e.preventDefault(); open(e.dataTransfer.files); });
   return () => viewer.dispose();
 }
