@@ -15,7 +15,6 @@ from service.settings import Settings
 
 RUN_JOB = "tcsr.run_job"
 TASK_MODULE = "worker.tasks"
-QUEUE = "tcsr"
 _latest: list[Celery] = []
 
 
@@ -23,7 +22,7 @@ def make_celery(settings: Settings) -> Celery:
     """A Celery app for the broker in `settings` (memory:// = in-process)."""
     app = Celery("tcsr", broker=settings.broker_url, include=[TASK_MODULE])
     app.conf.update(
-        task_default_queue=QUEUE,
+        task_default_queue=settings.queue,
         task_acks_late=True,  # a worker that dies mid-job leaves the message unacked
         task_reject_on_worker_lost=True,
         worker_prefetch_multiplier=1,
@@ -61,13 +60,14 @@ class JobQueue:
 
     def enqueue(self, job_id: str) -> None:
         """Queue `tcsr.run_job(job_id)`."""
-        self.app.send_task(RUN_JOB, args=[job_id], queue=QUEUE)
+        self.app.send_task(RUN_JOB, args=[job_id], queue=self.settings.queue)
 
     def length(self) -> int | None:
         """Messages waiting in the broker's queue (None when it cannot be asked)."""
         try:
             with self.app.connection_for_write() as conn:
-                _, count, _ = conn.default_channel.queue_declare(queue=QUEUE, passive=True)
+                _, count, _ = conn.default_channel.queue_declare(
+                    queue=self.settings.queue, passive=True)
                 return int(count)
         except Exception:
             return None

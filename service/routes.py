@@ -196,8 +196,9 @@ async def create_job(
         raise HTTPException(422, f"params is not valid JSON: {exc}") from exc
     if not isinstance(extra, dict):
         raise HTTPException(422, "params must be a JSON object of parameter -> value")
-    extra.update({"iterations": iterations, "delta": delta, "alpha_mc": alpha_mc,
-                  "alpha_rigid": alpha_rigid, "seed": seed})
+    fields = {"iterations": iterations, "delta": delta, "alpha_mc": alpha_mc,
+              "alpha_rigid": alpha_rigid, "seed": seed}
+    extra.update({k: v for k, v in fields.items() if v is not None})
     config = _config(state, method, preset, extra)
     _check_quota(state, user)
     with state.store.scratch() as tmp:

@@ -25,6 +25,7 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="artifact store root (inputs, runs, GLBs)")
     database_url: str = Field("", description="SQLAlchemy URL; default sqlite:///DATA_DIR/tcsr.db")
     broker_url: str = Field("memory://", description="Celery broker; memory:// = in-process")
+    queue: str = Field("tcsr", description="Celery queue the API sends jobs to")
     host: str = "127.0.0.1"
     port: int = 8000
     auth: Literal["auto", "on", "off"] = Field(

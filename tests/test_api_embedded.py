@@ -1,0 +1,300 @@
+"""End to end over real HTTP against the embedded default (`tcsr serve`: API + one
+in-process Celery worker, SQLite, a local artifact folder), with auth on."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import zipfile
+
+import httpx
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from test_service_support import (
+    TCSR,
+    TINY,
+    TOKENS,
+    Server,
+    base_env,
+    npz_bytes,
+    sample_upload,
+    validate_glbs,
+    wait_for,
+)
+
+from service.client import ApiError, Client
+
+pytestmark = pytest.mark.server
+MAX_UPLOAD = 3 * 1024 * 1024
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("embedded")
+    env = base_env(TCSR_AUTH="on", TCSR_TOKENS=",".join(f"{u}:{t}" for u, t in TOKENS.items()),
+                   TCSR_MAX_UPLOAD_BYTES=str(MAX_UPLOAD), TCSR_PROGRESS_EVERY_S="0.2",
+                   TCSR_EVENTS_POLL_S="0.2")
+    srv = Server(root / "data", env)
+    srv.data_dir = root / "data"
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def alice(server) -> Client:
+    with Client(server.url, TOKENS["alice"], retries=2) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def finished(server, alice, tmp_path_factory):
+    """A sample job run to the end, with the progress seen on the way."""
+    tmp = tmp_path_factory.mktemp("upload")
+    points, gt, sample = sample_upload(tmp, "sheet", n_frames=4, n_points=400)
+    job = alice.submit(points, ground_truth=gt, params={**TINY, "iterations": 300},
+                       name="e2e")
+    assert job["status"] == "queued" and job["progress"] == 0
+    seen: list[dict] = []
+    final = alice.wait(job["id"], progress=seen.append, timeout=240)
+    return final, seen, sample
+
+
+def test_startup_message_and_info(server) -> None:
+    out = server.output()
+    assert "auth ON" in out and "one worker in this process" in out
+    info = httpx.get(f"{server.url}/api/v1/info").json()
+    assert info["auth"] is True and info["embedded_worker"] is True
+    assert info["workers"] and info["limits"]["max_upload_bytes"] == MAX_UPLOAD
+    assert httpx.get(f"{server.url}/api/v1/health").json()["database"] is True
+
+
+def test_job_runs_to_the_end_with_rising_progress(finished) -> None:
+    job, seen, _ = finished
+    assert job["status"] == "succeeded", job["error"]
+    progress = [s["progress"] for s in seen]
+    assert progress == sorted(progress), f"progress went down: {progress}"
+    assert any(0 < p < 100 for p in progress), f"no intermediate progress: {progress}"
+    assert {s["status"] for s in seen} >= {"running", "succeeded"}
+    assert job["progress"] == 100 and job["iteration"] == 300
+    its = [h["iteration"] for h in job["loss_history"]]
+    assert its and its == sorted(set(its))
+    assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}
+    assert len(job["frames"]) == 4 and all(f["n_points"] == 400 for f in job["frames"])
+    for name in ("animation.glb", "frames/0.glb", "frames/3.glb", "reconstruction.npz",
+                 "input.npz"):
+        assert name in job["assets"]
+
+
+def test_glbs_download_and_validate(finished, alice, tmp_path) -> None:
+    job, _, _ = finished
+    paths = [alice.download(job["id"], "animation.glb", tmp_path / "animation.glb")]
+    paths += [alice.download(job["id"], f"frames/{k}.glb", tmp_path / f"{k}.glb")
+              for k in range(4)]
+    for p in paths:
+        assert p.read_bytes()[:4] == b"glTF"
+    for report in validate_glbs(paths):
+        assert report["numErrors"] == 0, report["messages"][:5]
+    rec = alice.download(job["id"], "reconstruction.npz", tmp_path)
+    with np.load(rec) as z:
+        assert z["points"].shape[0] == 4 and z["points"].shape[2] == 3
+
+
+def test_correspondences_follow_the_ground_truth(finished, alice) -> None:
+    """Each input point of frame 0, mapped to frame 3, lands nearer to where the ground
+    truth puts it than a random point of frame 3 would (far nearer, in fact)."""
+    job, _, sample = finished
+    points, nearest = alice.correspondences(job["id"], source=0, target=3)
+    frames, gt = sample.frames, sample.gt_vertices
+    assert points.shape == (400, 3) and nearest.shape == (400,)
+    # nearest really is the nearest input point of frame 3
+    _, want = cKDTree(frames[3]).query(points)
+    assert np.array_equal(nearest, want)
+    # ground truth: the vertex nearest to each input point of frame 0, in frame 3
+    _, v = cKDTree(gt[0]).query(frames[0])
+    truth = gt[3][v]
+    err = np.linalg.norm(points - truth, axis=1).mean()
+    rng = np.random.default_rng(0)
+    chance = np.linalg.norm(frames[3][rng.integers(0, 400, 400)] - truth, axis=1).mean()
+    size = float(np.ptp(gt[0], axis=0).max())
+    assert err < 0.5 * chance, (err, chance)
+    assert err < 0.2 * size, (err, size)
+    # JSON form answers the same
+    r = httpx.get(f"{alice.api}/jobs/{job['id']}/correspondences",
+                  params={"source": 0, "target": 3}, headers=alice.http.headers)
+    assert r.status_code == 200
+    assert np.allclose(np.array(r.json()["points"]), points, atol=1e-5)
+    r = httpx.get(f"{alice.api}/jobs/{job['id']}/correspondences",
+                  params={"source": 0, "target": 9}, headers=alice.http.headers)
+    assert r.status_code == 422 and "0..3" in r.json()["detail"]
+
+
+def test_assets_not_ready_answer_404_with_reason(server, alice) -> None:
+    job = alice.submit_sample("sheet", params={**TINY, "iterations": 100000},
+                              sample_options={"n_frames": 3, "n_points": 300})
+    try:
+        with pytest.raises(ApiError) as err:
+            alice.download(job["id"], "animation.glb", "/tmp/never")
+        assert err.value.status == 404 and "assets are written when it succeeds" in \
+            err.value.detail
+    finally:
+        alice.cancel(job["id"])
+
+
+def test_cancel_stops_a_running_job(alice) -> None:
+    job = alice.submit_sample("cylinder", params={**TINY, "iterations": 100000},
+                              sample_options={"n_frames": 3, "n_points": 300})
+    wait_for(lambda: alice.job(job["id"])["iteration"] > 0, 120, "the job to iterate")
+    alice.cancel(job["id"])
+    done = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "canceled" and j,
+                    10, "the job to stop")
+    assert done["stage"] == "canceled" and done["iteration"] < 100000
+    with pytest.raises(ApiError) as err:
+        alice.cancel(job["id"])
+    assert err.value.status == 409
+
+
+def _counts(server, alice) -> tuple[int, list[str], list[str]]:
+    jobs = alice.jobs(limit=200)["total"]
+    files = sorted(p.name for p in (server.data_dir / "jobs").iterdir())
+    tmp = sorted(p.name for p in (server.data_dir / "tmp").iterdir())
+    return jobs, files, tmp
+
+
+def _zip(members: dict[str, bytes], compression: int = zipfile.ZIP_DEFLATED) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+GOOD = npz_bytes(points=np.random.default_rng(0).normal(size=(3, 300, 3)).astype(np.float32))
+BAD_UPLOADS = {
+    "not a sequence": ({"files": ("notes.txt", b"hello, world\n" * 10)}, {}, 400),
+    "unknown extension": ({"files": ("frames.rar", b"Rar!\x1a\x07\x00" + b"x" * 100)}, {}, 400),
+    "corrupt npz": ({"files": ("seq.npz", b"PK\x03\x04garbage" * 20)}, {}, 400),
+    "one frame only": ({"files": ("seq.npz", npz_bytes(points=np.random.default_rng(1)
+                                                      .normal(size=(1, 300, 3))))}, {}, 400),
+    "nan points": ({"files": ("seq.npz", npz_bytes(points=np.full((3, 300, 3), np.nan)))},
+                   {}, 400),
+    "zip bomb": ({"files": ("bomb.zip", _zip({f"f{k}.xyz": b"0 0 0\n" * 400_000
+                                              for k in range(3)}))}, {}, 400),
+    "too large": ({"files": ("big.npz", b"\0" * (MAX_UPLOAD + 10))}, {}, 413),
+    "bad iterations": ({"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations": -5})},
+                       422),
+    "unknown parameter": ({"files": ("seq.npz", GOOD)},
+                          {"params": json.dumps({"no_such_knob": 1})}, 422),
+    "params not json": ({"files": ("seq.npz", GOOD)}, {"params": "{iterations:"}, 422),
+    "unknown method": ({"files": ("seq.npz", GOOD)}, {"method": "magic"}, 422),
+    "bad job id": ({"files": ("seq.npz", GOOD)}, {"job_id": "../../etc"}, 422),
+    "ground truth of another length": (
+        {"files": ("seq.npz", GOOD),
+         "ground_truth": ("gt.npz", npz_bytes(vertices=np.zeros((5, 10, 3))))}, {}, 400),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_UPLOADS))
+def test_bad_upload_is_refused_and_leaves_nothing(server, alice, case: str) -> None:
+    files, data, status = BAD_UPLOADS[case]
+    before = _counts(server, alice)
+    r = httpx.post(f"{alice.api}/jobs", files=files, data=data, headers=alice.http.headers,
+                   timeout=60)
+    assert r.status_code == status, r.text
+    detail = r.json()["detail"]
+    assert isinstance(detail, str) and len(detail) > 5
+    assert _counts(server, alice) == before
+
+
+def test_missing_files_field_is_422(alice) -> None:
+    r = httpx.post(f"{alice.api}/jobs", data={"name": "x"}, headers=alice.http.headers)
+    assert r.status_code == 422 and "files" in r.json()["detail"]
+
+
+def test_another_users_token_sees_nothing(server, finished, alice) -> None:
+    job, _, _ = finished
+    jid = job["id"]
+    with Client(server.url, TOKENS["bob"], retries=0) as bob:
+        assert all(j["id"] != jid for j in bob.jobs()["items"])
+        for call in (lambda: bob.job(jid), lambda: bob.cancel(jid), lambda: bob.restart(jid),
+                     lambda: bob.delete(jid), lambda: bob.assets(jid),
+                     lambda: bob.download(jid, "animation.glb", "/tmp/x"),
+                     lambda: bob.correspondences(jid, 0, 1)):
+            with pytest.raises(ApiError) as err:
+                call()
+            assert err.value.status == 404
+        r = httpx.get(f"{server.url}/api/v1/jobs/{jid}/events",
+                      headers={"Authorization": f"Bearer {TOKENS['bob']}"})
+        assert r.status_code == 404
+    for headers in ({}, {"Authorization": "Bearer wrong"}):
+        r = httpx.get(f"{server.url}/api/v1/jobs/{jid}", headers=headers)
+        assert r.status_code == 401
+    assert alice.job(jid)["status"] == "succeeded"  # untouched
+
+
+def test_idempotent_submit_with_client_chosen_id(server, alice, tmp_path) -> None:
+    points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
+    jid = "0b0c6d2e-8f64-4c4f-9f0e-6a1d2c3b4a59"
+    first = alice.submit(points, params={**TINY, "iterations": 100000}, job_id=jid)
+    again = alice.submit(points, params={**TINY, "iterations": 100000}, job_id=jid)
+    assert first["id"] == again["id"] == jid
+    assert sum(j["id"] == jid for j in alice.jobs(limit=200)["items"]) == 1
+    with Client(server.url, TOKENS["bob"], retries=0) as bob, pytest.raises(ApiError) as err:
+        bob.submit(points, job_id=jid)
+    assert err.value.status == 409
+    alice.cancel(jid)
+    alice.delete(jid)
+    with pytest.raises(ApiError) as err:
+        alice.job(jid)
+    assert err.value.status == 404
+    assert not (server.data_dir / "jobs" / jid).exists()
+
+
+def test_cli_submit_wait_status_download(server, tmp_path) -> None:
+    points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
+    common = ["--server", server.url, "--token", TOKENS["alice"]]
+    params = [a for k, v in {**TINY, "iterations": 60}.items()
+              for a in ("--param", f"{k}={json.dumps(v)}")]
+    r = subprocess.run([TCSR, "submit", str(points), *common, *params, "--wait"],
+                       capture_output=True, text=True, timeout=240, env=base_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    jid, status = r.stdout.split()[:2]
+    assert status == "succeeded" and "%" in r.stderr
+    r = subprocess.run([TCSR, "status", jid, *common], capture_output=True, text=True,
+                       env=base_env())
+    assert r.returncode == 0 and "succeeded" in r.stdout
+    out = tmp_path / "out"
+    r = subprocess.run([TCSR, "download", jid, "animation.glb", "frames/1.glb", *common,
+                        "--out", str(out)], capture_output=True, text=True, env=base_env())
+    assert r.returncode == 0, r.stderr
+    assert (out / "animation.glb").read_bytes()[:4] == b"glTF"
+    assert (out / "frames" / "1.glb").is_file()
+    r = subprocess.run([TCSR, "status", "not-a-job", *common], capture_output=True, text=True,
+                       env=base_env())
+    assert r.returncode == 1 and "404" in r.stderr
+
+
+def test_web_front_end_served_at_root(server) -> None:
+    r = httpx.get(f"{server.url}/")
+    assert r.status_code == 200 and "<html" in r.text.lower()
+
+
+def test_samples_listed(alice) -> None:
+    names = [s["name"] for s in alice.request("GET", "/samples").json()]
+    assert "sheet" in names
+    with pytest.raises(ApiError) as err:
+        alice.submit_sample("no-such-sample")
+    assert err.value.status == 404 and "sheet" in err.value.detail
+
+
+def test_openapi_documents_the_routes(server) -> None:
+    spec = httpx.get(f"{server.url}/api/v1/openapi.json").json()
+    paths = set(spec["paths"])
+    for p in ("/api/v1/jobs", "/api/v1/jobs/{job_id}", "/api/v1/jobs/{job_id}/events",
+              "/api/v1/jobs/{job_id}/cancel", "/api/v1/jobs/{job_id}/restart",
+              "/api/v1/jobs/{job_id}/assets/{name}", "/api/v1/jobs/{job_id}/correspondences",
+              "/api/v1/info", "/api/v1/health", "/api/v1/samples", "/api/v1/jobs/from-sample"):
+        assert p in paths, p
+
+
