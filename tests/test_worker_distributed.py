@@ -1,0 +1,130 @@
+"""The scale topology on real servers: `tcsr serve --no-worker` + separate `tcsr worker`
+processes, Redis as the broker, PostgreSQL (database `test`, a fresh schema) as the
+database, a shared artifact folder. The same topology as docker-compose.yml."""
+
+from __future__ import annotations
+
+import json
+import uuid
+
+import numpy as np
+import psycopg
+import pytest
+from conftest import require
+from test_service_support import (
+    TCSR,
+    TINY,
+    Proc,
+    Server,
+    base_env,
+    new_schema,
+    pg_url,
+    port_open,
+    wait_for,
+)
+
+from service.client import Client
+
+pytestmark = pytest.mark.server
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
+    require(port_open("127.0.0.1", 6379), "Redis is not running on 127.0.0.1:6379")
+    root = tmp_path_factory.mktemp("cluster")
+    schema = new_schema()
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
+        c.execute(f"CREATE SCHEMA {schema}")
+    queue = f"tcsr-test-{uuid.uuid4().hex[:8]}"
+    env = base_env(TCSR_DATABASE_URL=pg_url(schema), TCSR_BROKER_URL="redis://127.0.0.1:6379/0",
+                   TCSR_QUEUE=queue, TCSR_DATA_DIR=str(root / "shared"),
+                   TCSR_STALE_AFTER_S="4", TCSR_HEARTBEAT_EVERY_S="1",
+                   TCSR_REAPER_EVERY_S="1", TCSR_PROGRESS_EVERY_S="0.3")
+    api = Server(root / "shared", env, no_worker=True)
+    workers: list[Proc] = []
+
+    def start_worker(name: str) -> Proc:
+        w = Proc([TCSR, "worker", "--hostname", f"{name}@test", "--loglevel", "INFO"], env,
+                 root / f"{name}.log")
+        workers.append(w)
+        return w
+
+    def stop_workers() -> None:
+        for w in workers:
+            w.stop()
+
+    yield {"api": api, "start_worker": start_worker, "stop_workers": stop_workers,
+           "root": root, "schema": schema}
+    for w in workers:
+        w.stop()
+    api.stop()
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
+        c.execute(f"DROP SCHEMA {schema} CASCADE")
+    import redis
+
+    redis.Redis.from_url("redis://127.0.0.1:6379/0").delete(queue)
+
+
+def test_job_runs_on_a_separate_worker(cluster, tmp_path) -> None:
+    w = cluster["start_worker"]("w1")
+    with Client(cluster["api"].url) as c:
+        info = wait_for(lambda: (i := c.info())["workers"] and i, 60, "the worker to answer")
+        assert "w1@test" in info["workers"] and info["embedded_worker"] is False
+        job = c.submit_sample("sheet", params={**TINY, "iterations": 150},
+                              sample_options={"n_frames": 3, "n_points": 300})
+        done = c.wait(job["id"], timeout=180)
+        assert done["status"] == "succeeded", (done["error"], w.output()[-3000:])
+        assert done["worker"].startswith("w1@test")
+        assert set(done["metrics"]) >= {"sL2", "AUC"}
+        points, nearest = c.correspondences(job["id"], 0, 2)
+        assert points.shape == (300, 3) and nearest.max() < 300
+        glb = c.download(job["id"], "animation.glb", tmp_path / "a.glb")
+        assert glb.read_bytes()[:4] == b"glTF"
+    # the rows are in PostgreSQL, in the test's own schema
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test") as conn:
+        n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
+                         "WHERE job_id = %s", (job["id"],)).fetchone()[0]
+    assert n == 3
+
+
+def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
+    """SIGKILL the worker mid-job: the stale heartbeat requeues the job, a new worker
+    resumes it from its checkpoint, and nothing is lost or duplicated."""
+    total = 1500
+    cluster["stop_workers"]()  # one worker only, so that the one killed runs the job
+    w = cluster["start_worker"]("w2")
+    with Client(cluster["api"].url) as c:
+        wait_for(lambda: "w2@test" in c.info()["workers"], 60, "worker w2")
+        job = c.submit_sample("cylinder", params={**TINY, "iterations": total,
+                                                  "checkpoint_every_s": 0.5},
+                              sample_options={"n_frames": 3, "n_points": 300})
+        jid = job["id"]
+        ckpt = cluster["root"] / "shared" / "jobs" / jid / "run" / "checkpoint.pt"
+        wait_for(lambda: c.job(jid)["iteration"] >= 200 and ckpt.exists(), 180,
+                 "the job to pass iteration 200 with a checkpoint")
+        assert c.job(jid)["worker"].startswith("w2@test")
+        w.kill()
+        at_kill = c.job(jid)
+        assert at_kill["status"] == "running" and at_kill["iteration"] < total
+        w3 = cluster["start_worker"]("w3")
+        done = c.wait(jid, timeout=240)
+        assert done["status"] == "succeeded", (done["error"], w3.output()[-3000:])
+        assert done["attempts"] == 2 and done["worker"].startswith("w3@test")
+        assert done["iteration"] == total and done["progress"] == 100
+        its = [h["iteration"] for h in done["loss_history"]]
+        assert its == sorted(set(its)), "loss history has duplicates or disorder"
+        assert its[-1] == total and its[0] <= 20
+        report = json.loads(c.download(jid, "report.json", tmp_path / "r.json").read_text())
+        resumed = [n for n in report["notes"] if n.startswith("resumed from iteration")]
+        assert resumed, report["notes"]
+        assert 0 < int(resumed[0].split()[-1]) <= at_kill["iteration"] + 50
+        assert len(c.assets(jid)) >= 3 + 5
+        job_dir = cluster["root"] / "shared" / "jobs" / jid
+        assert not list(job_dir.rglob(".part-*")), "half-written files left behind"
+        with np.load(job_dir / "assets" / "reconstruction.npz") as z:
+            assert z["points"].shape[0] == 3
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test") as conn:
+        n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
+                         "WHERE job_id = %s", (jid,)).fetchone()[0]
+    assert n == 3
