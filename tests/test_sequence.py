@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import random
 import zipfile
@@ -429,3 +430,47 @@ def test_laz_is_compressed(written):
     las = sorted(written["las"].iterdir())[0].stat().st_size
     laz = sorted(written["laz"].iterdir())[0].stat().st_size
     assert laz < las
+
+
+def test_corrupt_files_raise_only_sequence_errors(written):
+    """Truncated or bit-flipped files of every format fail with SequenceError (HTTP 4xx), never
+    with another exception type."""
+    rng = np.random.default_rng(0)
+    labels = [k for k in ("ply", "ply_ascii", "obj", "xyz", "npy", "pcd", "las", "laz",
+                          "mesh_ply", "mesh_obj") if k in written]
+    for label in labels:
+        files = sorted(written[label].iterdir())[:2]
+        good = files[1].read_bytes()
+        data = files[0].read_bytes()
+        variants = [data[: len(data) // 2], data[:40], b"", rng.bytes(300)]
+        for _ in range(6):
+            flipped = bytearray(data)
+            pos = rng.integers(0, min(len(data), 400), size=4)
+            flipped[pos[0]:pos[0] + 1] = bytes([int(rng.integers(0, 256))])
+            for p in pos[1:]:
+                flipped[p] ^= 0xFF
+            variants.append(bytes(flipped))
+        for v in variants:
+            with contextlib.suppress(SequenceError):
+                load_sequence_from_files([(files[0].name, v), (files[1].name, good)])
+    for label in ("zip", "npz", "ground_truth", "npy_sequence"):
+        data = written[label].read_bytes()
+        for v in (data[: len(data) // 2], data[:-30], rng.bytes(200)):
+            with contextlib.suppress(SequenceError):
+                load_sequence_from_files([(written[label].name, v)])
+
+
+def test_las_header_with_impossible_record_count_is_refused_fast(written):
+    import time
+
+    files = sorted(written["las"].iterdir())
+    data = bytearray(files[0].read_bytes())
+    data[100:104] = (16_711_680).to_bytes(4, "little")  # number of VLRs (laspy would spin)
+    start = time.perf_counter()
+    msg = _err(load_sequence_from_files, [(files[0].name, bytes(data)),
+                                          (files[1].name, files[1].read_bytes())])
+    assert "16711680 variable-length records cannot fit" in msg
+    assert time.perf_counter() - start < 5
+    data = files[0].read_bytes()
+    assert "truncated LAS file" in _err(load_sequence_from_files,
+                                        [(files[0].name, data[:-100]), (files[1].name, data)])

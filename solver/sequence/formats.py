@@ -182,10 +182,48 @@ def read_pcd(name: str, src: Source) -> RawFrame:
     return RawFrame(np.asarray(pc.numpy(("x", "y", "z")), dtype=np.float64).reshape(-1, 3))
 
 
+def check_las_header(name: str, head: bytes, size: int, compressed: bool) -> None:
+    """Sanity-check a LAS/LAZ public header against the file size before laspy parses it.
+
+    A corrupt count of variable-length records makes laspy spin for minutes on a
+    tiny file; refuse counts that cannot fit. head: the first 375 bytes (or the
+    whole file), size: the file's length in bytes.
+    """
+    import struct
+
+    if len(head) < 227 or head[:4] != b"LASF":
+        raise SequenceError(f"{name}: not a readable LAS/LAZ file (no 'LASF' header)")
+    header_size, offset_points, n_vlrs = struct.unpack_from("<HII", head, 94)
+    record_length = struct.unpack_from("<H", head, 105)[0]
+    n_points = struct.unpack_from("<I", head, 107)[0]
+    minor = head[25]
+    if not header_size <= offset_points <= size:
+        raise SequenceError(f"{name}: corrupt LAS header (point data offset {offset_points} "
+                            f"outside the file of {size} bytes)")
+    if n_vlrs * 54 > offset_points - header_size:
+        raise SequenceError(f"{name}: corrupt LAS header ({n_vlrs} variable-length records "
+                            "cannot fit before the point data)")
+    if minor >= 4 and len(head) >= 375:
+        start_evlr, n_evlrs = struct.unpack_from("<QI", head, 235)
+        n_points = struct.unpack_from("<Q", head, 247)[0] or n_points
+        if n_evlrs and (start_evlr > size or n_evlrs * 60 > size - start_evlr):
+            raise SequenceError(f"{name}: corrupt LAS header ({n_evlrs} extended records "
+                                "cannot fit in the file)")
+    if not compressed and n_points * record_length > size - offset_points:
+        raise SequenceError(f"{name}: truncated LAS file ({n_points} points of "
+                            f"{record_length} bytes do not fit in {size} bytes)")
+
+
 def read_las(name: str, src: Source) -> RawFrame:
     """LAS/LAZ scanner data through laspy (LAZ needs the lazrs backend)."""
     import laspy
 
+    if isinstance(src, bytes | bytearray):
+        head, size = bytes(src[:375]), len(src)
+    else:
+        with open(src, "rb") as f:
+            head, size = f.read(375), Path(src).stat().st_size
+    check_las_header(name, head, size, compressed=Path(name).suffix.lower() == ".laz")
     with _as_file(src) as f:
         try:
             las = laspy.read(f)
@@ -220,7 +258,14 @@ def read_frame(name: str, src: Source) -> RawFrame:
             f"{name}: unsupported file type {Path(name).suffix or '(no extension)'!r}; "
             f"supported: {', '.join(sorted(FRAME_FORMATS))}"
         )
-    return READERS[fmt](name, src)
+    try:
+        return READERS[fmt](name, src)
+    except SequenceError:
+        raise
+    except MemoryError as exc:
+        raise SequenceError(f"{name}: too large to read into memory") from exc
+    except Exception as exc:  # a malformed file that slipped past the reader's own checks
+        raise SequenceError(f"{name}: not a readable {fmt.upper()} file ({exc})") from exc
 
 
 # ----------------------------------------------------------------------------- writers
