@@ -360,3 +360,33 @@ def test_open_a_glb_page_shows_downloaded_files(server: str, sample_job: dict, p
     msg = page.locator("[data-testid=message-error]").first
     msg.wait_for(timeout=10_000)
     assert "broken.glb" in msg.inner_text()
+
+
+def test_restart_and_delete_from_the_jobs_list(server: str, sample_job: dict, page) -> None:
+    """Runs last: it restarts the sample job, watches it finish again, then deletes it."""
+    jid = sample_job["id"]
+    page.on("dialog", lambda d: d.accept())
+    before = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()["timings"]
+    page.goto(f"{server}/#/jobs")
+    row = page.locator(f"tr[data-job='{jid}']")
+    row.wait_for(timeout=10_000)
+    row.locator("button[data-act=restart]").click()
+    page.locator("[data-testid=message-ok]").first.wait_for(timeout=10_000)
+    job = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()
+    assert job["status"] in ("queued", "running") or \
+        job["timings"]["finished_at"] != before["finished_at"], "the restart did not happen"
+    # The list refreshes itself while a job is active: it shows the job queued or running,
+    # then succeeded again.
+    page.wait_for_function(
+        f"""() => {{ const r = document.querySelector("tr[data-job='{jid}']");
+        return r && !r.innerText.includes('succeeded'); }}""", timeout=10_000)
+    page.wait_for_function(
+        f"""() => {{ const r = document.querySelector("tr[data-job='{jid}']");
+        return r && r.innerText.includes('succeeded') &&
+        r.querySelector('progress').value === 100; }}""", timeout=150_000)
+    after = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()
+    assert after["status"] == "succeeded"
+    assert after["timings"]["finished_at"] != before["finished_at"]
+    page.locator(f"tr[data-job='{jid}'] button[data-act=delete]").click()
+    page.locator(f"tr[data-job='{jid}']").wait_for(state="detached", timeout=10_000)
+    assert httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).status_code == 404

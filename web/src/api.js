@@ -16,7 +16,7 @@ export class ApiError extends Error {
 
 const STATUS_WORDS = {
   400: "The request was not accepted",
-  401: "You are not signed in (missing or invalid API token)",
+  401: "This service needs an API token (set it with the “API token” button at the top right)",
   403: "You are not allowed to do that",
   404: "Not found",
   409: "That is not possible in the job's current state",
@@ -83,6 +83,13 @@ export async function api(path, { method = "GET", body = null, headers = {} } = 
   const data = resp.status === 204 ? null : await readBody(resp);
   if (!resp.ok) throw new ApiError(describeError(resp.status, data), { status: resp.status, detail: data, url });
   return data;
+}
+
+/** url with ?token=… where a token is set (for links and EventSource, which send no headers). */
+export function withToken(url) {
+  const token = localStorage.getItem("tcsr.token");
+  if (!token) return url;
+  return `${url}${url.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}`;
 }
 
 /** An optional API token kept in localStorage (for services that require auth). */

@@ -1,7 +1,7 @@
 // The job page: progress and live loss curves (server-sent events), then the viewer,
 // the metrics and the download links once the job has succeeded.
 
-import { API, api, fetchBinary, authHeader } from "./api.js";
+import { API, api, fetchBinary, withToken } from "./api.js";
 import { LossChart } from "./chart.js";
 import { actionButtons, elapsedOf, etaOf, wireActions } from "./jobs.js";
 import { parseNpz } from "./npz.js";
@@ -147,8 +147,8 @@ export function renderJob(root, id) {
   const startStream = () => {
     if (source) source.close();
     if (TERMINAL.has(job?.status)) return;
-    if (authHeader().Authorization || !window.EventSource) { poll(); return; }
-    source = new EventSource(`${API}/jobs/${encodeURIComponent(id)}/events`);
+    if (!window.EventSource) { poll(); return; }
+    source = new EventSource(withToken(`${API}/jobs/${encodeURIComponent(id)}/events`));
     let failures = 0;
     const onData = (e) => {
       failures = 0;
@@ -182,7 +182,7 @@ export function renderJob(root, id) {
     const rank = (n) => (order.includes(n) ? order.indexOf(n) : order.length + Number(/\d+/.exec(n)?.[0] ?? 0));
     const label = (n) => ASSET_LABELS[n] || (/^frames\/(\d+)\.glb$/.test(n) ? `Frame ${Number(/\d+/.exec(n)[0]) + 1} surface (GLB)` : n);
     $(".downloads").innerHTML = Object.entries(links).sort(([a], [b]) => rank(a) - rank(b)).map(([name, url]) =>
-      `<li><a href="${esc(url)}" download="${esc(name.replace(/\//g, "_"))}">${esc(label(name))}</a> <small class="muted">${esc(name)}</small></li>`).join("");
+      `<li><a href="${esc(withToken(url))}" download="${esc(name.replace(/\//g, "_"))}">${esc(label(name))}</a> <small class="muted">${esc(name)}</small></li>`).join("");
     const status = $(".viewer-status");
     viewer = createViewerPanel($(".viewer-host"));
     status.textContent = "Downloading the animated surface…";

@@ -44,6 +44,16 @@ async function route() {
   }
 }
 
+document.getElementById("token-button").addEventListener("click", () => {
+  const current = localStorage.getItem("tcsr.token") || "";
+  const token = prompt("API token for this service (leave empty to send none):", current);
+  if (token === null) return;
+  if (token.trim()) localStorage.setItem("tcsr.token", token.trim());
+  else localStorage.removeItem("tcsr.token");
+  showMessage(token.trim() ? "API token saved in this browser." : "API token removed.", "ok");
+  route();
+});
+
 window.addEventListener("hashchange", route);
 window.addEventListener("unhandledrejection", (e) => showMessage(`Unexpected problem: ${e.reason?.message || e.reason}`));
 loadInfo();
