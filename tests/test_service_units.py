@@ -1,0 +1,102 @@
+"""Unit tests of the service's pieces: artifact store, settings, auth, job ids, queue."""
+
+from __future__ import annotations
+
+import subprocess
+import uuid
+
+import numpy as np
+import pytest
+from test_service_support import TCSR, Server, base_env
+
+from service.jobs import new_job_id
+from service.settings import Settings, is_loopback
+from service.store import ArtifactStore
+
+JID = str(uuid.uuid4())
+
+
+def test_store_writes_atomically(tmp_path) -> None:
+    store = ArtifactStore(tmp_path)
+    store.write_bytes(JID, "assets/a.bin", b"first")
+    with pytest.raises(RuntimeError), store.open_atomic(JID, "assets/a.bin") as fh:
+        fh.write(b"half of the second vers")
+        raise RuntimeError("crash mid-write")
+    assert store.path(JID, "assets/a.bin").read_bytes() == b"first"
+    assert [p.name for p in store.path(JID, "assets").iterdir()] == ["a.bin"]
+
+
+def test_store_frames_round_trip(tmp_path) -> None:
+    store = ArtifactStore(tmp_path)
+    frames = [np.random.default_rng(k).normal(size=(100 + k, 3)).astype(np.float32)
+              for k in range(12)]
+    store.save_frames(JID, frames)
+    back = store.load_frames(JID)
+    assert len(back) == 12 and all(np.array_equal(a, b) for a, b in zip(frames, back,
+                                                                        strict=True))
+    store.delete_job(JID)
+    assert not store.job_dir(JID).exists()
+
+
+@pytest.mark.parametrize("bad", ["../x", "abc", "", JID + "/.."])
+def test_store_refuses_non_ids(tmp_path, bad: str) -> None:
+    with pytest.raises(ValueError):
+        ArtifactStore(tmp_path).job_dir(bad)
+
+
+@pytest.mark.parametrize("bad", ["../etc/passwd", "/abs", "assets/../../x", "a//b", ""])
+def test_store_refuses_bad_names(tmp_path, bad: str) -> None:
+    with pytest.raises(ValueError):
+        ArtifactStore(tmp_path).path(JID, bad)
+
+
+def test_settings_from_environment(monkeypatch) -> None:
+    monkeypatch.setenv("TCSR_TOKENS", "alice:abc, bob:def")
+    monkeypatch.setenv("TCSR_MAX_FRAMES", "7")
+    s = Settings()
+    assert s.token_map() == {"abc": "alice", "def": "bob"} and s.max_frames == 7
+    assert s.resolved_database_url().startswith("sqlite:///")
+    with pytest.raises(ValueError, match="user:token"):
+        Settings(tokens="nocolon").token_map()
+
+
+def test_auth_modes() -> None:
+    assert not Settings(auth="auto").auth_enabled("127.0.0.1")
+    assert Settings(auth="auto").auth_enabled("0.0.0.0")
+    assert Settings(auth="on").auth_enabled("127.0.0.1")
+    assert is_loopback("::1") and is_loopback("localhost") and not is_loopback("10.0.0.1")
+
+
+def test_job_ids() -> None:
+    assert uuid.UUID(new_job_id(None))
+    assert new_job_id(JID.upper()) == JID
+    with pytest.raises(ValueError, match="UUID"):
+        new_job_id("../../x")
+
+
+def test_worker_refuses_the_in_process_broker() -> None:
+    r = subprocess.run([TCSR, "worker"], capture_output=True, text=True, env=base_env(),
+                       timeout=60)
+    assert r.returncode == 2 and "redis://" in r.stdout
+
+
+def test_serve_refuses_public_address_without_auth(tmp_path) -> None:
+    r = subprocess.run([TCSR, "serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path)],
+                       capture_output=True, text=True, env=base_env(TCSR_AUTH="off"),
+                       timeout=60)
+    assert r.returncode == 2 and "without auth" in r.stdout
+
+
+@pytest.mark.server
+def test_loopback_default_needs_no_token_and_says_so(tmp_path) -> None:
+    import httpx
+
+    srv = Server(tmp_path / "data", base_env(), no_worker=True)
+    try:
+        out = srv.output()
+        assert "auth OFF" in out and "loopback" in out
+        assert "try a sample" in out and (tmp_path / "data" / "samples").is_dir()
+        r = httpx.get(f"{srv.url}/api/v1/jobs")
+        assert r.status_code == 200 and r.json()["total"] == 0
+    finally:
+        srv.stop()
