@@ -390,3 +390,41 @@ def test_restart_and_delete_from_the_jobs_list(server: str, sample_job: dict, pa
     page.locator(f"tr[data-job='{jid}'] button[data-act=delete]").click()
     page.locator(f"tr[data-job='{jid}']").wait_for(state="detached", timeout=10_000)
     assert httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).status_code == 404
+
+
+def test_drop_frame_files_upload_and_cancel(server: str, page, tmp_path: Path) -> None:
+    """Frame files dropped on the page are uploaded (progress shown); the job page cancels."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 2 * np.pi, 300)
+    files = []
+    for k in range(3):  # a wobbling helix, 300 points per frame, named out of natural order
+        pts = np.stack([np.cos(t), np.sin(t), 0.2 * t + 0.05 * k], 1)
+        pts += rng.normal(0, 0.01, pts.shape)
+        files.append({"name": f"scan{[10, 2, 1][k]}.xyz", "mimeType": "text/plain",
+                      "text": "\n".join(" ".join(f"{v:.5f}" for v in p) for p in pts)})
+    page.goto(f"{server}/")
+    page.wait_for_selector("[data-testid=dropzone]")
+    page.fill("#param-iterations", "100000")
+    page.click("details > summary")
+    for name, value in TINY.items():
+        page.fill(f"#param-{name}", value)
+    page.evaluate("""(files) => {
+      const dt = new DataTransfer();
+      for (const f of files) dt.items.add(new File([f.text], f.name, {type: f.mimeType}));
+      const dz = document.querySelector('[data-testid=dropzone]');
+      dz.dispatchEvent(new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}));
+    }""", files)
+    chosen = page.inner_text("[data-testid=chosen]")
+    assert chosen.startswith("3 files") and "scan1.xyz, scan2.xyz, scan10.xyz" in chosen, chosen
+    page.click("[data-testid=submit]")
+    page.wait_for_url("**/#/jobs/*", timeout=30_000)
+    jid = page.url.rsplit("/", 1)[-1]
+    job = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()
+    assert job["n_frames"] == 3 and job["total_iterations"] == 100000
+    page.wait_for_function("window.tcsrJob.job && window.tcsrJob.job.status === 'running'",
+                           timeout=60_000)
+    page.locator(".job-actions button[data-act=cancel]").click()
+    page.wait_for_function("window.tcsrJob.job.status === 'canceled'", timeout=60_000)
+    page.locator("[data-testid=job-status]", has_text="canceled").wait_for(timeout=5_000)
+    _shot(page, "10-job-canceled")
+    assert httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()["status"] == "canceled"
