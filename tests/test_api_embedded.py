@@ -142,14 +142,26 @@ def test_assets_not_ready_answer_404_with_reason(server, alice) -> None:
         alice.cancel(job["id"])
 
 
-def test_cancel_stops_a_running_job(alice) -> None:
-    job = alice.submit_sample("cylinder", params={**TINY, "iterations": 100000},
+def test_cancel_stops_a_running_job_and_restart_resumes_it(alice, tmp_path) -> None:
+    total = 700
+    job = alice.submit_sample("cylinder", params={**TINY, "iterations": total},
                               sample_options={"n_frames": 3, "n_points": 300})
-    wait_for(lambda: alice.job(job["id"])["iteration"] > 0, 120, "the job to iterate")
+    wait_for(lambda: alice.job(job["id"])["iteration"] >= 20, 120, "the job to iterate")
     alice.cancel(job["id"])
     done = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "canceled" and j,
                     10, "the job to stop")
-    assert done["stage"] == "canceled" and done["iteration"] < 100000
+    assert done["stage"] == "canceled" and done["iteration"] < total
+    with pytest.raises(ApiError) as err:
+        alice.cancel(job["id"])
+    assert err.value.status == 409
+    # restart: it goes on from the checkpoint written at the cancel
+    again = alice.restart(job["id"])
+    assert again["status"] == "queued" and again["progress"] == done["progress"]
+    final = alice.wait(job["id"], timeout=180)
+    assert final["status"] == "succeeded" and final["attempts"] == 2
+    report = json.loads(alice.download(job["id"], "report.json", tmp_path / "r.json")
+                        .read_text())
+    assert any(n.startswith("resumed from iteration") for n in report["notes"])
     with pytest.raises(ApiError) as err:
         alice.cancel(job["id"])
     assert err.value.status == 409

@@ -16,7 +16,7 @@ SKIP = {"GET /api/v1/jobs/{job_id}/events"}  # a stream; fuzzed ids answer 404 b
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):  # noqa: ANN001, ANN201
+def server(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     env = base_env(TCSR_AUTH="on", TCSR_TOKENS=f"alice:{TOKENS['alice']}",
                    TCSR_MAX_UPLOAD_BYTES=str(2 * 1024 * 1024))
@@ -25,7 +25,7 @@ def server(tmp_path_factory):  # noqa: ANN001, ANN201
     srv.stop()
 
 
-def test_no_request_gets_a_server_error(server) -> None:  # noqa: ANN001
+def test_no_request_gets_a_server_error(server) -> None:
     schema = schemathesis.openapi.from_url(f"{server.url}/api/v1/openapi.json")
     headers = {"Authorization": f"Bearer {TOKENS['alice']}"}
     failures: list[str] = []
@@ -40,7 +40,7 @@ def test_no_request_gets_a_server_error(server) -> None:  # noqa: ANN001
         @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
                   suppress_health_check=list(HealthCheck))
         @given(case=op.as_strategy())
-        def run(case) -> None:  # noqa: ANN001
+        def run(case, op=op) -> None:
             response = case.call(base_url=server.url, headers=headers, timeout=30)
             statuses.append(response.status_code)
             if response.status_code >= 500:

@@ -207,10 +207,16 @@ class JobRunner:
         beat = threading.Thread(target=self._beat, name=f"beat-{self.job_id[:8]}", daemon=True)
         beat.start()
         try:
-            return self._run(job)
+            result = self._run(job)
         finally:
             self._beat_stop.set()
             beat.join(5)
+        if result == "lost":
+            with self.ctx.db.session() as s:
+                gone = s.get(Job, self.job_id) is None
+            if gone:  # deleted while running: remove what the solver wrote since
+                self.ctx.store.delete_job(self.job_id)
+        return result
 
     def _run(self, job: Job) -> str:
         from solver.api import Cancelled, run_reconstruction
