@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from test_service_support import TOKENS, Server, base_env
 
 pytestmark = pytest.mark.server
-EXAMPLES = 25  # per operation: 14 operations, well under a minute on 2 cores
+EXAMPLES = 40  # per operation: 14 operations, well under a minute on 2 cores
 SKIP = {"GET /api/v1/jobs/{job_id}/events"}  # a stream; fuzzed ids answer 404 below
 
 
@@ -23,6 +23,25 @@ def server(tmp_path_factory):
     srv = Server(root / "data", env, no_worker=True)
     yield srv
     srv.stop()
+
+
+def fuzz(op, url: str, headers: dict, statuses: list[int], failures: list[str]):
+    """A hypothesis test of one operation that records every status and every 5xx."""
+
+    @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
+    @given(case=op.as_strategy())
+    def run(case) -> None:
+        response = case.call(base_url=url, headers=headers, timeout=30)
+        statuses.append(response.status_code)
+        if response.status_code >= 500:
+            failures.append(f"{case.method} {case.formatted_path}: "
+                            f"{response.status_code} {response.text[:200]}")
+        elif response.status_code >= 400:
+            body = response.json()
+            assert isinstance(body.get("detail"), str), (op.label, body)
+
+    return run
 
 
 def test_no_request_gets_a_server_error(server) -> None:
@@ -37,20 +56,7 @@ def test_no_request_gets_a_server_error(server) -> None:
             continue
         tested += 1
 
-        @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
-                  suppress_health_check=list(HealthCheck))
-        @given(case=op.as_strategy())
-        def run(case, op=op) -> None:
-            response = case.call(base_url=server.url, headers=headers, timeout=30)
-            statuses.append(response.status_code)
-            if response.status_code >= 500:
-                failures.append(f"{case.method} {case.formatted_path}: "
-                                f"{response.status_code} {response.text[:200]}")
-            elif response.status_code >= 400:
-                body = response.json()
-                assert isinstance(body.get("detail"), str), (op.label, body)
-
-        run()
+        fuzz(op, server.url, headers, statuses, failures)()
     assert tested >= 14
     assert len(statuses) >= 5 * tested, f"only {len(statuses)} requests were made"
     assert any(200 <= s < 300 for s in statuses) and any(s >= 400 for s in statuses)
