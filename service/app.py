@@ -105,7 +105,7 @@ def create_app(settings: Settings, *, host: str | None = None,
 
     app.include_router(router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes + 1024 * 1024)
-    web = WEB / "dist" if (WEB / "dist").is_dir() else WEB
+    web = settings.web_dir or (WEB / "dist" if (WEB / "dist").is_dir() else WEB)
     if web.is_dir():
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app

@@ -31,6 +31,8 @@ class Settings(BaseSettings):
     auth: Literal["auto", "on", "off"] = Field(
         "auto", description="auto: no auth when listening on loopback only, tokens otherwise")
     tokens: str = Field("", description="API tokens, 'user:token,user2:token2'")
+    web_dir: Path | None = Field(
+        None, description="built front end served at /; default web/dist, else web/")
     device: str = Field("auto", description="solver device for workers (auto, cpu, cuda)")
     # limits
     max_upload_bytes: int = 512 * 1024**2
