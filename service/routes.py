@@ -13,6 +13,7 @@ from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, Reques
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, Response, StreamingResponse
 from sqlalchemy import func, select, text
+from sqlalchemy.orm import selectinload
 
 import solver
 from service import jobs as ops
@@ -282,9 +283,15 @@ def list_jobs(
 
 @router.get("/jobs/{job_id}", response_model=JobDetail, tags=["jobs"],
             summary="A job's status, progress, losses, timings and metrics")
-def get_job(job_id: str, state: State, user: User) -> JobDetail:
+def get_job(job_id: str, state: State, user: User) -> Response:
     with state.db.session() as s:
-        return detail(_owned(state, s, job_id, user), state)
+        job = s.scalar(select(Job).where(Job.id == job_id, Job.owner == user).options(
+            selectinload(Job.frames), selectinload(Job.loss_records),
+            selectinload(Job.metrics)))
+        if job is None:
+            raise HTTPException(404, f"no job {job_id!r}")
+        # serialised here once (a returned model would be validated a second time)
+        return Response(detail(job, state).model_dump_json(), media_type="application/json")
 
 
 @router.get("/jobs/{job_id}/events", tags=["jobs"], response_class=StreamingResponse,
