@@ -194,6 +194,8 @@ BAD_UPLOADS = {
     "zip bomb": ({"files": ("bomb.zip", _zip({f"f{k}.xyz": b"0 0 0\n" * 400_000
                                               for k in range(3)}))}, {}, 400),
     "too large": ({"files": ("big.npz", b"\0" * (MAX_UPLOAD + 10))}, {}, 413),
+    "far too large (refused by Content-Length)": (
+        {"files": ("big.npz", b"\0" * (MAX_UPLOAD + 3 * 1024 * 1024))}, {}, 413),
     "bad iterations": ({"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations": -5})},
                        422),
     "unknown parameter": ({"files": ("seq.npz", GOOD)},

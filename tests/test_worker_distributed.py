@@ -128,3 +128,24 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
                          "WHERE job_id = %s", (jid,)).fetchone()[0]
     assert n == 3
+
+
+def test_stopped_worker_hands_its_job_back(cluster) -> None:
+    """SIGTERM (warm shutdown) mid-job: the job checkpoints, goes back to the queue at
+    once (no heartbeat timeout) and the next worker finishes it."""
+    cluster["stop_workers"]()
+    w = cluster["start_worker"]("w4")
+    with Client(cluster["api"].url) as c:
+        wait_for(lambda: "w4@test" in c.info()["workers"], 60, "worker w4")
+        job = c.submit_sample("sheet", params={**TINY, "iterations": 1200},
+                              sample_options={"n_frames": 3, "n_points": 300})
+        jid = job["id"]
+        wait_for(lambda: c.job(jid)["iteration"] >= 100, 180, "the job to iterate")
+        w.stop()
+        assert w.proc.returncode is not None
+        back = c.job(jid)
+        assert back["status"] == "queued" and back["stage"] == "interrupted", back
+        cluster["start_worker"]("w5")
+        done = c.wait(jid, timeout=240)
+        assert done["status"] == "succeeded" and done["attempts"] == 2
+        assert done["worker"].startswith("w5@test")

@@ -14,12 +14,14 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
 from celery import Celery, shared_task
+from celery.signals import worker_shutting_down
 from sqlalchemy import delete
 
 from service.db import (
@@ -80,8 +82,10 @@ class LostJob(Exception):
 class JobRunner:
     """Runs one job on this worker; see the module docstring."""
 
-    def __init__(self, ctx: WorkerContext, job_id: str, worker_name: str) -> None:
+    def __init__(self, ctx: WorkerContext, job_id: str, worker_name: str,
+                 requeue: Callable[[], None] | None = None) -> None:
         self.ctx = ctx
+        self.requeue = requeue
         self.job_id = job_id
         self.me = f"{worker_name}:{os.getpid()}:{threading.get_ident()}"
         self._last_write = 0.0
@@ -261,10 +265,12 @@ class JobRunner:
                 job.status, job.stage, job.finished_at = JobStatus.canceled, "canceled", now()
                 job.eta_s = None
             return "canceled"
-        if reason == "shutdown":  # leave it unfinished: the next start resumes it
+        if reason == "shutdown":  # back in the queue: the next worker resumes it
             with self.ctx.db.session() as s:
                 job = self._own(s)
                 job.status, job.stage, job.worker = JobStatus.queued, "interrupted", None
+            if self.requeue is not None:
+                self.requeue()
         return reason
 
     def _fail(self, message: str) -> str:
@@ -338,7 +344,20 @@ class JobRunner:
 def run_job(self, job_id: str) -> str:
     """Run job `job_id` (the message carries only the id; the row has the rest)."""
     ctx = context(self.app)
-    result = JobRunner(ctx, job_id, self.request.hostname or "worker").run()
+    app = latest_app() or self.app
+
+    def requeue() -> None:
+        app.send_task(RUN_JOB, args=[job_id], queue=ctx.settings.queue)
+
+    result = JobRunner(ctx, job_id, self.request.hostname or "worker", requeue).run()
     log.info("job %s: %s", job_id, result)
     return result
 
+
+
+@worker_shutting_down.connect
+def _stop_running_jobs(**_: Any) -> None:
+    """Warm shutdown (SIGTERM): running jobs checkpoint, go back to the queue, and stop."""
+    with _contexts_lock:
+        for ctx in _contexts.values():
+            ctx.shutdown.set()
