@@ -358,6 +358,7 @@ def restart_job(job_id: str, state: State, user: User) -> JobSummary:
     """Failed or canceled: resumes from its checkpoint. Succeeded: recomputed."""
     with state.db.session() as s:
         _owned(state, s, job_id, user)
+    state.forget(job_id)
     try:
         job = ops.restart(state.db, state.store, state.queue, job_id)
     except ops.JobConflict as exc:
@@ -373,6 +374,7 @@ def delete_job(job_id: str, state: State, user: User) -> Response:
     with state.db.session() as s:
         _owned(state, s, job_id, user)
     ops.delete(state.db, state.store, job_id)
+    state.forget(job_id)
     return Response(status_code=204)
 
 

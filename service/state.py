@@ -116,8 +116,27 @@ class ServiceState:
         return self.queue.workers()
 
     def device_report(self) -> str:
-        """The device the embedded worker would use, or what workers are told to use."""
-        return self.settings.device
+        """The solver device setting, and the GPUs NVML sees on this machine (if any)."""
+        gpus = _nvml_gpus()
+        return f"{self.settings.device} (GPUs here: {', '.join(gpus) if gpus else 'none'})"
+
+
+def _nvml_gpus() -> list[str]:
+    """GPU names through NVML (nvidia-ml-py, the `gpu` extra); empty without it."""
+    try:
+        import pynvml
+    except ImportError:
+        return []
+    try:
+        pynvml.nvmlInit()
+        try:
+            count = pynvml.nvmlDeviceGetCount()
+            return [str(pynvml.nvmlDeviceGetName(pynvml.nvmlDeviceGetHandleByIndex(i)))
+                    for i in range(count)]
+        finally:
+            pynvml.nvmlShutdown()
+    except Exception:
+        return []
 
 
 def get_state(request: Request) -> ServiceState:

@@ -100,3 +100,48 @@ def test_loopback_default_needs_no_token_and_says_so(tmp_path) -> None:
         assert r.status_code == 200 and r.json()["total"] == 0
     finally:
         srv.stop()
+
+
+@pytest.mark.server
+def test_concurrent_migrations_on_postgresql() -> None:
+    """The API and every worker migrate at start; on PostgreSQL they take turns."""
+    import threading
+
+    import psycopg
+    from conftest import require
+    from test_service_support import new_schema, pg_url, port_open
+
+    from service.db import Database
+
+    require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
+    schema = new_schema()
+    admin = "postgresql://postgres@127.0.0.1:5432/test"
+    with psycopg.connect(admin, autocommit=True) as c:
+        c.execute(f"CREATE SCHEMA {schema}")
+    errors: list[Exception] = []
+
+    def migrate() -> None:
+        try:
+            db = Database(pg_url(schema))
+            db.migrate()
+            db.dispose()
+        except Exception as exc:
+            errors.append(exc)
+
+    try:
+        threads = [threading.Thread(target=migrate) for _ in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        assert not errors, errors
+        with psycopg.connect(admin) as c:
+            tables = {r[0] for r in c.execute(
+                "SELECT table_name FROM information_schema.tables WHERE table_schema = %s",
+                (schema,))}
+            version = c.execute(f"SELECT version_num FROM {schema}.alembic_version").fetchall()
+        assert {"jobs", "frames", "correspondence_maps", "metrics", "loss_records"} <= tables
+        assert version == [("0001",)]
+    finally:
+        with psycopg.connect(admin, autocommit=True) as c:
+            c.execute(f"DROP SCHEMA {schema} CASCADE")

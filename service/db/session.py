@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import create_engine, event
+from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -36,8 +36,21 @@ class Database:
 
         cfg = Config()
         cfg.set_main_option("script_location", str(MIGRATIONS))
-        cfg.attributes["connection_engine"] = self.engine
-        command.upgrade(cfg, "head")
+        if self.engine.dialect.name != "postgresql":
+            cfg.attributes["connection_engine"] = self.engine
+            command.upgrade(cfg, "head")
+            return
+        # the API and every worker migrate at start: one at a time (advisory lock)
+        with self.engine.connect() as conn:
+            conn.execute(text("SELECT pg_advisory_lock(74637372)"))
+            conn.commit()
+            try:
+                cfg.attributes["connection"] = conn
+                command.upgrade(cfg, "head")
+                conn.commit()
+            finally:
+                conn.execute(text("SELECT pg_advisory_unlock(74637372)"))
+                conn.commit()
 
     @contextmanager
     def session(self) -> Iterator[Session]:

@@ -11,7 +11,13 @@ target_metadata = Base.metadata
 
 
 def run_migrations_online() -> None:
-    """Run the migrations on the engine passed in config.attributes["connection_engine"]."""
+    """Run the migrations on the connection or engine handed over in config.attributes."""
+    connection = config.attributes.get("connection")
+    if connection is not None:  # handed over by Database.migrate (PostgreSQL, locked)
+        context.configure(connection=connection, target_metadata=target_metadata)
+        with context.begin_transaction():
+            context.run_migrations()
+        return
     engine = config.attributes.get("connection_engine")
     if engine is None:
         from sqlalchemy import create_engine
