@@ -22,6 +22,7 @@ from test_service_support import (
     sample_upload,
     validate_glbs,
     wait_for,
+    wait_iterating,
 )
 
 from service.client import ApiError, Client
@@ -146,7 +147,7 @@ def test_cancel_stops_a_running_job_and_restart_resumes_it(alice, tmp_path) -> N
     total = 700
     job = alice.submit_sample("cylinder", params={**TINY, "iterations": total},
                               sample_options={"n_frames": 3, "n_points": 300})
-    wait_for(lambda: alice.job(job["id"])["iteration"] >= 20, 120, "the job to iterate")
+    wait_iterating(alice, job["id"], 20)
     alice.cancel(job["id"])
     done = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "canceled" and j,
                     10, "the job to stop")

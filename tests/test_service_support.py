@@ -165,3 +165,18 @@ def new_schema() -> str:
 
 def pg_url(schema: str) -> str:
     return f"{PG_URL}?options=-csearch_path%3D{schema}"
+
+
+def wait_iterating(client, job_id: str, iterations: int, timeout: float = 180,
+                   also=lambda: True) -> dict:
+    """Wait until the job has passed `iterations` (and also() holds); fails at once if
+    the job ends first (naming its error)."""
+
+    def check():
+        job = client.job(job_id)
+        if job["status"] in ("succeeded", "failed", "canceled"):
+            raise AssertionError(f"job ended as {job['status']} while waited on: "
+                                 f"{job['error']}")
+        return job if job["iteration"] >= iterations and also() else None
+
+    return wait_for(check, timeout, f"job {job_id} to pass iteration {iterations}")

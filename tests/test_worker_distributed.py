@@ -21,6 +21,7 @@ from test_service_support import (
     pg_url,
     port_open,
     wait_for,
+    wait_iterating,
 )
 
 from service.client import Client
@@ -101,8 +102,7 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         ckpt = cluster["root"] / "shared" / "jobs" / jid / "run" / "checkpoint.pt"
-        wait_for(lambda: c.job(jid)["iteration"] >= 200 and ckpt.exists(), 180,
-                 "the job to pass iteration 200 with a checkpoint")
+        wait_iterating(c, jid, 200, also=ckpt.exists)
         assert c.job(jid)["worker"].startswith("w2@test")
         w.kill()
         at_kill = c.job(jid)
@@ -140,7 +140,7 @@ def test_stopped_worker_hands_its_job_back(cluster) -> None:
         job = c.submit_sample("sheet", params={**TINY, "iterations": 1200},
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
-        wait_for(lambda: c.job(jid)["iteration"] >= 100, 180, "the job to iterate")
+        wait_iterating(c, jid, 100)
         w.stop()
         assert w.proc.returncode is not None
         back = c.job(jid)
