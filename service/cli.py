@@ -115,6 +115,9 @@ def serve(args: argparse.Namespace) -> int:
               "(TCSR_AUTH=off); use a loopback address or set tokens")
         return 2
     embedded = not args.no_worker
+    if not embedded and settings.broker_url.startswith("memory"):
+        print("tcsr serve: note: --no-worker with the in-process broker: jobs are accepted "
+              "but nothing runs them (set TCSR_BROKER_URL to a Redis URL for `tcsr worker`)")
     if embedded and not settings.broker_url.startswith("memory"):
         print(f"tcsr serve: in-process worker on broker {settings.broker_url}")
     samples = _prepare_samples(settings.data_dir)
