@@ -80,7 +80,13 @@ def run_row(args: argparse.Namespace) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         started = time.monotonic()
-        report = run_reconstruction(clouds, config, out)
+        def show(p) -> None:
+            if p.stage != "optimising" or p.iteration % 250 == 0:
+                losses = " ".join(f"{k}={v:.2e}" for k, v in p.losses.items())
+                print(f"[{p.elapsed_s:7.1f}s] {p.stage} {p.iteration}/{p.total} {losses}",
+                      file=sys.stderr, flush=True)
+
+        report = run_reconstruction(clouds, config, out, progress=show)
         wall = time.monotonic() - started
         with np.load(out / "reconstruction.npz") as rec:
             points = rec["points"]
@@ -154,10 +160,9 @@ def main() -> None:
                     cmd += ["--keep", args.keep]
                 for kv in args.set:
                     cmd += ["--set", kv]
-                result = subprocess.run(cmd, capture_output=True, text=True)
+                result = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
                 lines = [ln for ln in result.stdout.splitlines() if ln.startswith("ROW ")]
                 if result.returncode != 0 or not lines:
-                    print(result.stderr[-3000:], file=sys.stderr)
                     raise SystemExit(f"row {sequence}/{variant}/{method} failed")
                 rows.append(json.loads(lines[-1][4:]))
                 print_table(rows[-1:]) if len(rows) == 1 else None

@@ -10,6 +10,8 @@ Methods:
 - ``atlasnet``: Chamfer only (Groueix et al., CVPR 2018), same machinery.
 - ``dsr``: Chamfer + the differential-surface-representation distortion terms
   (Bednarik et al., CVPR 2020).
+- ``nricp``, ``cc``: baselines without an atlas (solver.baselines): non-rigid
+  ICP (Amberg et al., 2007) and cycle-consistent deformation (Groueix et al., 2019).
 
 Presets:
 - ``paper``: the published settings (for GPUs).
@@ -23,10 +25,11 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-METHODS = ("our", "atlasnet", "dsr")
+METHODS = ("our", "atlasnet", "dsr", "nricp", "cc")
 PRESETS = ("fast", "paper")
 PAIR_SAMPLING = ("adjacent", "random")
 DEVICES = ("auto", "cpu", "cuda")
+NRICP_STRATEGIES = ("direct", "propagate-nn", "propagate-hungarian", "propagate-deform")
 
 
 @dataclass
@@ -43,6 +46,9 @@ class SolverConfig:
     code_size: int = 256
     encoder_widths: tuple[int, ...] = (64, 128, 256)
     decoder_widths: tuple[int, ...] = (128, 128, 128)
+    place_patches: bool = True  # start from flat squares spread over the middle frame
+    code_gain: float = 0.0  # scale of the code's initial weights (0: one atlas for all)
+    output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     # Optimisation.
     iterations: int = 3000
     learning_rate: float = 1e-3
@@ -63,6 +69,12 @@ class SolverConfig:
     progressive_end: float = 0.75  # fraction where it covers the whole sequence
     progressive_initial_frames: int = 5
     target_area: float | None = None  # DSR total-area term, when known
+    # Baselines (solver.baselines): nricp and cc.
+    reference_frame: int = -1  # frame whose points are tracked through the sequence; -1: middle
+    nricp_strategy: str = "direct"
+    nricp_source_points: int = 2000  # points of the source frame deformed by nrICP
+    nricp_neighbours: int = 8  # k of the source's k-nearest-neighbour graph
+    alpha_cycle: float = 1.0  # cc: weight of the cycle-consistency loss
     # Input and output.
     max_input_points: int = 10000  # points kept per frame (subsampled above)
     eval_points: int = 3125  # scoring sample, EVALUATION.md
@@ -104,12 +116,19 @@ _PAPER: dict[str, Any] = {
     "atlas_points": 2500,
     "rigid_copies": 12,
     "delta": 1,
+    "place_patches": False,
+    "code_gain": 1.0,
+    "output_gain": 1.0,
 }
 
 _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     "our": {},
     "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
     "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+    "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+    "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
+           "code_size": 256, "decoder_widths": (256, 256, 128), "learning_rate": 1e-3,
+           "iterations": 3000, "pairs_per_step": 4},
 }
 
 _FIELDS = {f.name: f for f in dataclasses.fields(SolverConfig)}
@@ -122,6 +141,9 @@ _HELP: dict[str, str] = {
     "code_size": "latent code size of each frame",
     "encoder_widths": "PointNet per-point MLP widths (last = code size before the head)",
     "decoder_widths": "hidden widths of each patch's MLP",
+    "place_patches": "start from flat squares spread over the middle frame (data-dependent)",
+    "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
+    "output_gain": "scale of the patch MLPs' initial last layer",
     "iterations": "optimisation steps",
     "learning_rate": "Adam learning rate",
     "lr_drops": "fractions of the iterations where the learning rate is divided by 10",
@@ -140,6 +162,11 @@ _HELP: dict[str, str] = {
     "progressive_end": "fraction of the iterations where the window covers the sequence",
     "progressive_initial_frames": "frames in the initial window",
     "target_area": "known total surface area for the DSR area term (normalised units)",
+    "reference_frame": "nricp, cc: frame whose points are tracked in the outputs (-1: middle)",
+    "nricp_strategy": "nricp: direct pairs, or propagate-nn / -hungarian / -deform frame to frame",
+    "nricp_source_points": "nricp: points of the source frame that are deformed",
+    "nricp_neighbours": "nricp: k of the source's nearest-neighbour graph (stiffness edges)",
+    "alpha_cycle": "cc: weight of the cycle-consistency loss over triplets",
     "max_input_points": "points kept per frame; larger frames are subsampled",
     "eval_points": "points of the scoring sample per frame",
     "mesh_resolution": "grid resolution R per patch of the output surface",
@@ -202,6 +229,8 @@ def _check(config: SolverConfig) -> None:
     need(len(config.decoder_widths) >= 1, "decoder_widths", "a non-empty list")
     for name in ("encoder_widths", "decoder_widths"):
         need(all(1 <= w <= 8192 for w in getattr(config, name)), name, "widths in 1..8192")
+    need(config.code_gain >= 0, "code_gain", ">= 0")
+    need(config.output_gain >= 0, "output_gain", ">= 0")
     need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")
     need(0 < config.learning_rate < 1, "learning_rate", "in (0, 1)")
     need(all(0 < f < 1 for f in config.lr_drops), "lr_drops", "fractions in (0, 1)")
@@ -221,6 +250,11 @@ def _check(config: SolverConfig) -> None:
     )
     need(config.progressive_initial_frames >= 2, "progressive_initial_frames", ">= 2")
     need(config.target_area is None or config.target_area > 0, "target_area", "> 0")
+    need(config.reference_frame >= -1, "reference_frame", ">= -1 (-1: the middle frame)")
+    need(config.nricp_strategy in NRICP_STRATEGIES, "nricp_strategy", f"one of {NRICP_STRATEGIES}")
+    need(10 <= config.nricp_source_points <= 100_000, "nricp_source_points", "in 10..100,000")
+    need(3 <= config.nricp_neighbours <= 64, "nricp_neighbours", "between 3 and 64")
+    need(config.alpha_cycle >= 0, "alpha_cycle", ">= 0")
     need(config.max_input_points >= 100, "max_input_points", ">= 100")
     need(config.eval_points >= config.n_patches, "eval_points", "at least n_patches")
     need(2 <= config.mesh_resolution <= 256, "mesh_resolution", "between 2 and 256")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -34,7 +35,7 @@ class PointNetEncoder(nn.Module):
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
-        features = self.per_point(points).amax(dim=1)
+        features = self.per_point(points).max(dim=1).values
         return self.head(features)
 
 
@@ -45,6 +46,11 @@ class AtlasDecoder(nn.Module):
     function as concatenating it to every UV point, far cheaper). The Jacobian
     J = d x / d(u, v) is propagated exactly in forward mode next to the values.
     No batch norm: it would couple points and break per-point Jacobians.
+
+    Each patch also has an affine skip from (u, v) to R^3,
+    x = MLP(u, v, code) + (uv - 1/2) A_p + c_p, which `place_patches` sets to
+    flat squares spread over the input surface (a data-dependent start; the
+    MLP begins as a small perturbation of it).
     """
 
     def __init__(self, n_patches: int, code_size: int, widths: tuple[int, ...]) -> None:
@@ -59,16 +65,34 @@ class AtlasDecoder(nn.Module):
         for d_in, d_out in itertools.pairwise(dims):
             self.weights.append(nn.Parameter(torch.empty(n_patches, d_in, d_out)))
             self.biases.append(nn.Parameter(torch.zeros(n_patches, 1, d_out)))
+        self.uv_skip = nn.Parameter(torch.zeros(n_patches, 2, 3))
+        self.centre = nn.Parameter(torch.zeros(n_patches, 1, 3))
         self.reset_parameters()
 
-    def reset_parameters(self) -> None:
-        """PyTorch's default Linear initialisation, per patch."""
+    def reset_parameters(self, code_gain: float = 1.0, output_gain: float = 1.0) -> None:
+        """PyTorch's default Linear initialisation, per patch; the code's weights
+        and the last layer's scaled by the gains (0 code gain: every frame
+        starts with the same atlas)."""
         bound = 1.0 / math.sqrt(2 + self.code_to_bias.in_features)
         nn.init.uniform_(self.uv_weight, -bound, bound)
-        for weight, bias in zip(self.weights, self.biases, strict=True):
+        with torch.no_grad():
+            self.code_to_bias.reset_parameters()
+            self.code_to_bias.weight.mul_(code_gain)
+        for k, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             bound = 1.0 / math.sqrt(weight.shape[1])
+            if k == len(self.weights) - 1:
+                bound *= output_gain
             nn.init.uniform_(weight, -bound, bound)
             nn.init.uniform_(bias, -bound, bound)
+
+    @torch.no_grad()
+    def place_patches(self, centres: torch.Tensor, axes: torch.Tensor) -> None:
+        """Set the affine skips: patch p is the square centres[p] + (uv - 1/2) axes[p].
+
+        centres (P, 3); axes (P, 2, 3), the square's two side vectors.
+        """
+        self.centre.copy_(centres.view_as(self.centre))
+        self.uv_skip.copy_(axes)
 
     def forward(
         self, uv: torch.Tensor, codes: torch.Tensor, jacobian: bool = False
@@ -82,27 +106,39 @@ class AtlasDecoder(nn.Module):
         Returns:
             points (B, P, n, 3) and J (B, P, n, 3, 2) (columns d/du, d/dv) or None.
         """
-        batch = codes.shape[0]
-        if uv.ndim == 3:
-            uv = uv.unsqueeze(0).expand(batch, -1, -1, -1)
-        if uv.shape[:2] != (batch, self.n_patches) or uv.shape[-1] != 2:
-            raise ValueError(f"uv must be (B, P, n, 2) with P={self.n_patches}, got {uv.shape}")
+        batch, n_p = codes.shape[0], self.n_patches
+        if uv.ndim == 4:
+            if uv.shape[:2] != (batch, n_p) or uv.shape[-1] != 2:
+                raise ValueError(f"uv must be (B, P, n, 2) with B={batch}, P={n_p}, got "
+                                 f"{tuple(uv.shape)}")
+            uv_p = uv.transpose(0, 1)  # (P, B, n, 2)
+        elif uv.ndim == 3 and uv.shape[0] == n_p and uv.shape[-1] == 2:
+            uv_p = uv.unsqueeze(1)  # (P, 1, n, 2)
+        else:
+            raise ValueError(f"uv must be (P, n, 2) or (B, P, n, 2) with P={n_p}, got "
+                             f"{tuple(uv.shape)}")
+        n = uv_p.shape[2]
         first = self.uv_weight.shape[2]
-        bias = self.code_to_bias(codes).view(batch, self.n_patches, 1, first)
-        z = torch.matmul(uv, self.uv_weight) + bias  # (B, P, n, H)
-        tangent = None
-        if jacobian:  # d z / d(u, v): (B, P, 2, n, H), constant for the first layer
-            tangent = self.uv_weight.unsqueeze(0).unsqueeze(3).expand(
-                batch, -1, -1, uv.shape[2], -1
-            )
+        # Work in the layout (P, rows, H), rows = B * n: one batched matmul per layer.
+        bias = self.code_to_bias(codes).view(batch, n_p, 1, first).transpose(0, 1)
+        z = (torch.matmul(uv_p, self.uv_weight.unsqueeze(1)) + bias).reshape(n_p, batch * n, first)
+        tangent = None  # d z / d(u, v): (P, 2, rows, H)
+        if jacobian:
+            tangent = self.uv_weight.unsqueeze(2).expand(n_p, 2, batch * n, first)
         for weight, bias_k in zip(self.weights, self.biases, strict=True):
             if tangent is not None:
-                tangent = tangent * torch.sigmoid(z).unsqueeze(2)  # softplus' = sigmoid
-                tangent = torch.matmul(tangent, weight.unsqueeze(1))
-            z = torch.matmul(F.softplus(z), weight) + bias_k
+                tangent = tangent * torch.sigmoid(z).unsqueeze(1)  # softplus' = sigmoid
+                d_in = tangent.shape[-1]
+                tangent = torch.bmm(tangent.reshape(n_p, 2 * batch * n, d_in), weight)
+                tangent = tangent.view(n_p, 2, batch * n, -1)
+            z = torch.baddbmm(bias_k, F.softplus(z), weight)
+        skip = torch.matmul(uv_p - 0.5, self.uv_skip.unsqueeze(1)) + self.centre.unsqueeze(1)
+        points = (z.view(n_p, batch, n, 3) + skip).transpose(0, 1)  # (B, P, n, 3)
         if tangent is None:
-            return z, None
-        return z, tangent.permute(0, 1, 3, 4, 2)  # (B, P, n, 3, 2)
+            return points, None
+        tangent = tangent + self.uv_skip.unsqueeze(2)  # (P, 2, rows, 3)
+        jac = tangent.view(n_p, 2, batch, n, 3).permute(2, 0, 3, 4, 1)  # (B, P, n, 3, 2)
+        return points, jac
 
 
 class AtlasModel(nn.Module):
@@ -122,3 +158,35 @@ class AtlasModel(nn.Module):
     @property
     def n_patches(self) -> int:
         return self.decoder.n_patches
+
+
+def initial_patches(points: np.ndarray, n_patches: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Flat squares spread over a point cloud, for `AtlasDecoder.place_patches`.
+
+    Centres by farthest-point sampling; each square spans the two principal
+    directions of the points nearest its centre (N / P of them), with sides
+    sqrt(12) standard deviations (a uniform square's extent).
+    Args:
+        points: (N, 3).
+    Returns:
+        centres (P, 3) and axes (P, 2, 3), float32.
+    """
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    points = np.asarray(points, dtype=np.float64)
+    chosen = [int(rng.integers(len(points)))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(n_patches - 1):
+        chosen.append(int(dist.argmax()))
+        dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    centres = points[chosen]
+    k = max(8, min(len(points), len(points) // n_patches))
+    _, idx = cKDTree(points).query(centres, k=k)
+    axes = np.empty((n_patches, 2, 3))
+    for p in range(n_patches):
+        local = points[idx[p]] - points[idx[p]].mean(axis=0)
+        _, sing, vt = np.linalg.svd(local, full_matrices=False)
+        std = sing[:2] / np.sqrt(len(local))
+        axes[p] = vt[:2] * (np.sqrt(12.0) * std)[:, None]
+    return centres.astype(np.float32), axes.astype(np.float32)

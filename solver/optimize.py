@@ -24,27 +24,13 @@ from solver.losses import (
     rigid_target_loss,
     total_area,
 )
-from solver.model import AtlasModel
+from solver.model import AtlasModel, initial_patches
 from solver.rigid import random_rigid
 from solver.schedule import FrameSampler
 
 
 class Cancelled(Exception):
     """The run was stopped by its should_stop callback (a checkpoint was written)."""
-
-
-@dataclass
-class StepLosses:
-    """Losses of one step, scalars in normalised units (squared lengths)."""
-
-    total: float
-    chamfer: float
-    metric: float = 0.0
-    rigid: float = 0.0
-    dsr: float = 0.0
-
-    def as_dict(self) -> dict[str, float]:
-        return {k: float(v) for k, v in self.__dict__.items()}
 
 
 @dataclass
@@ -95,7 +81,13 @@ class Trainer:
         self.config = config
         self.device = device
         torch.manual_seed(config.seed)
-        self.model = build_model(config).to(device)
+        self.model = build_model(config)
+        self.model.decoder.reset_parameters(config.code_gain, config.output_gain)
+        if config.place_patches:
+            middle = frames[len(frames) // 2]
+            centres, axes = initial_patches(middle, config.n_patches, config.seed)
+            self.model.decoder.place_patches(torch.from_numpy(centres), torch.from_numpy(axes))
+        self.model = self.model.to(device)
         self.optimiser = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
         self.sampler = FrameSampler(
@@ -130,8 +122,9 @@ class Trainer:
             out.append(cloud[idx.to(self.device)])
         return torch.stack(out)
 
-    def step(self) -> StepLosses:
-        """One optimisation step; returns its losses."""
+    def step(self) -> dict[str, float]:
+        """One optimisation step; returns its losses (total, chamfer and the terms
+        in use: metric, rigid, dsr), scalars in normalised units."""
         cfg = self.config
         progress = self.state.iteration / max(cfg.iterations, 1)
         pairs = self.sampler.pairs(progress, cfg.pairs_per_step, self.rng)
@@ -185,8 +178,7 @@ class Trainer:
         total.backward()
         self.optimiser.step()
         self.state.iteration += 1
-        return StepLosses(total=float(total.detach()), **{k: float(v.detach())
-                                                          for k, v in losses.items()})
+        return {"total": float(total.detach()), **{k: float(v.detach()) for k, v in losses.items()}}
 
     # -- loop -------------------------------------------------------------------
     def run(
@@ -210,7 +202,7 @@ class Trainer:
                 if checkpoint_path is not None:
                     self.save(checkpoint_path)
                 raise Cancelled(f"stopped at iteration {self.state.iteration}")
-            losses = self.step().as_dict()
+            losses = self.step()
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + v
             count += 1

@@ -78,7 +78,7 @@ class Reconstruction:
             points (F, P, n, 3) normalised, and det g (F, P, n) when jacobian.
         """
         frames = list(range(self.n_frames)) if frames is None else frames
-        uv_t = torch.as_tensor(uv, dtype=torch.float32, device=self.device)
+        uv_t = torch.tensor(np.asarray(uv), dtype=torch.float32, device=self.device)
         points, dets = [], []
         for chunk in np.array_split(np.asarray(frames), max(1, len(frames) // 16)):
             pts, jac = self.model.decoder(uv_t, self.codes[chunk], jacobian=jacobian)

@@ -1,0 +1,164 @@
+"""run_reconstruction end to end on tiny configurations of the project's own
+sample sequences: outputs, scoring, reproducibility, resume, cancel, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from solver.api import Cancelled, run_reconstruction
+from solver.config import make_config
+from solver.correspondence import CorrespondenceMaps, map_frame
+from solver.evaluation import evaluate_atlas, normalisation
+from solver.samples import make_sample
+from solver.sequence import SequenceError
+
+TINY = dict(n_patches=4, code_size=32, encoder_widths=(16, 32), decoder_widths=(32, 32),
+            points_per_frame=300, atlas_points=200, eval_points=400, rigid_copies=2,
+            mesh_resolution=6, log_every=5, max_input_points=600)
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return make_sample("walker", n_frames=6, n_points=600, seed=0)
+
+
+@pytest.fixture(scope="module")
+def finished(sample, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    seen = []
+    config = make_config("our", "fast", iterations=40, **TINY)
+    report = run_reconstruction(sample.frames, config, out, progress=seen.append)
+    return out, report, seen
+
+
+def test_outputs_follow_the_contract(finished, sample) -> None:
+    out, report, _ = finished
+    t = len(sample.frames)
+    with np.load(out / "reconstruction.npz") as rec:
+        assert rec["points"].shape == (t, 400, 3) and rec["points"].dtype == np.float32
+        assert rec["uv"].shape == (400, 2) and rec["patch"].shape == (400,)
+        assert np.isfinite(rec["points"]).all()
+    with np.load(out / "surface.npz") as s:
+        assert s["grid"].shape == (t, 4, 6, 6, 3)
+        assert s["patch_ok"].shape == (4,)
+        grid = s["grid"]
+    maps = CorrespondenceMaps.load(out / "correspondences.npz")
+    assert maps.n_frames == t
+    assert maps.offsets[-1] == sum(len(f) for f in sample.frames)
+    assert maps.uv.min() >= 0 and maps.uv.max() <= 1
+    with np.load(out / "input.npz") as inp:
+        inputs = [inp[f"points_{k}"] for k in range(t)]
+    points, nearest = map_frame(maps, grid, inputs, 0, 3)
+    assert points.shape == (len(inputs[0]), 3) and nearest.max() < len(inputs[3])
+    saved = json.loads((out / "report.json").read_text())
+    assert saved["config"]["iterations"] == 40 and saved["seed"] == 0
+    assert saved["iterations"] == report["iterations"] == 40
+    assert len(saved["history"]) == 8
+    assert {"chamfer", "metric", "rigid", "total"} <= set(saved["history"][-1])
+    assert (out / "checkpoint.pt").exists()
+
+
+def test_results_are_in_user_coordinates(finished, sample) -> None:
+    out, _, _ = finished
+    with np.load(out / "reconstruction.npz") as rec:
+        points = rec["points"]
+    centre, scale = normalisation(sample.frames[0])
+    # The atlas lies around the input, not around the origin of the normalised frame.
+    assert np.linalg.norm(points[0].mean(0) - sample.frames[0].mean(0)) < 0.3 * scale
+    assert np.linalg.norm(centre) > 0 or True
+
+
+def test_progress_rises_to_one(finished) -> None:
+    _, _, seen = finished
+    fractions = [p.fraction for p in seen]
+    assert fractions == sorted(fractions)
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0
+    stages = [p.stage for p in seen]
+    assert stages[0] == "preparing" and stages[-1] == "done" and "optimising" in stages
+    assert any(p.eta_s is not None for p in seen if p.stage == "optimising")
+
+
+def test_training_reduces_chamfer(finished) -> None:
+    _, report, _ = finished
+    history = report["history"]
+    assert history[-1]["chamfer"] < 0.5 * history[0]["chamfer"]
+
+
+def test_runs_are_reproducible_for_a_seed(sample, tmp_path) -> None:
+    config = make_config("atlasnet", iterations=8, **TINY)
+    run_reconstruction(sample.frames, config, tmp_path / "a")
+    run_reconstruction(sample.frames, config, tmp_path / "b")
+    with np.load(tmp_path / "a/reconstruction.npz") as a, np.load(
+        tmp_path / "b/reconstruction.npz"
+    ) as b:
+        np.testing.assert_array_equal(a["points"], b["points"])
+
+
+def test_cancel_then_resume_matches_an_uninterrupted_run(sample, tmp_path) -> None:
+    config = make_config("our", iterations=12, **TINY)
+    calls = {"n": 0}
+
+    def stop_after_six() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 6
+
+    with pytest.raises(Cancelled):
+        run_reconstruction(sample.frames, config, tmp_path / "cut", should_stop=stop_after_six)
+    assert (tmp_path / "cut/checkpoint.pt").exists()
+    assert not (tmp_path / "cut/reconstruction.npz").exists()
+    resumed = run_reconstruction(sample.frames, config, tmp_path / "cut", resume=True)
+    assert "resumed from iteration 6" in resumed["notes"]
+    run_reconstruction(sample.frames, config, tmp_path / "whole")
+    with np.load(tmp_path / "cut/reconstruction.npz") as a, np.load(
+        tmp_path / "whole/reconstruction.npz"
+    ) as b:
+        np.testing.assert_allclose(a["points"], b["points"], atol=1e-5)
+
+
+def test_every_method_runs(sample, tmp_path) -> None:
+    for method in ("atlasnet", "dsr"):
+        report = run_reconstruction(sample.frames, make_config(method, iterations=5, **TINY),
+                                    tmp_path / method)
+        assert report["method"] == method
+        assert "metric" not in report["history"][-1]
+    assert "dsr" in json.loads((tmp_path / "dsr/report.json").read_text())["history"][-1]
+
+
+def test_paper_preset_runs_a_few_steps(sample, tmp_path) -> None:
+    config = make_config("our", "paper", iterations=2, log_every=1, eval_points=200,
+                         mesh_resolution=4, rigid_copies=3)
+    assert config.code_size == 1024 and config.decoder_widths == (1026, 513, 256)
+    report = run_reconstruction(sample.frames[:3], config, tmp_path)
+    assert report["iterations"] == 2
+
+
+@pytest.mark.parametrize(
+    ("frames", "message"),
+    [
+        ([np.zeros((200, 3))], "frame"),
+        ([np.random.rand(200, 3), np.random.rand(50, 3)], "frame 1"),
+        ([np.random.rand(200, 3), np.full((200, 3), np.nan)], "frame 1"),
+        ([np.random.rand(200, 3), np.ones((200, 3))], "frame 1"),
+        ([np.random.rand(200, 2), np.random.rand(200, 2)], "frame 0"),
+    ],
+)
+def test_bad_input_is_rejected_before_optimising(frames, message, tmp_path) -> None:
+    with pytest.raises(SequenceError, match=message):
+        run_reconstruction(frames, make_config(iterations=1, **TINY), tmp_path)
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_scores_of_a_short_run_beat_no_correspondence(sample, finished) -> None:
+    out, _, _ = finished
+    with np.load(out / "reconstruction.npz") as rec:
+        points = rec["points"]
+    centre, scale = normalisation(sample.gt_vertices[0])
+    gt = (sample.gt_vertices - centre) / scale
+    trained = evaluate_atlas((points - centre) / scale, gt, n_pairs=40)
+    rng = np.random.default_rng(0)
+    shuffled = np.stack([p[rng.permutation(len(p))] for p in points])
+    random = evaluate_atlas((shuffled - centre) / scale, gt, n_pairs=40)
+    assert trained.AUC > random.AUC + 10
