@@ -1,0 +1,1 @@
+"""Baseline methods that produce correspondences without an atlas: nrICP and CC."""

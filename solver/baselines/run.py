@@ -1,0 +1,163 @@
+"""Run a baseline (nricp or cc) on a sequence and write its output folder.
+
+The baselines have no atlas and no surface: they predict where points of one
+frame land in another. The output folder tracks the points of a reference
+frame (config.reference_frame, -1: the middle one) through every frame, so the
+scoring code of the atlas methods applies to it unchanged (row m of every frame
+is the same material point):
+
+- `reconstruction.npz`: `points` (T, M, 3) float32, user coordinates: where
+  M input points of the reference frame land in each frame; `reference` ()
+  int64; `source_index` (M,) int64, their rows in the reference frame's input
+  points. No `uv` or `patch`.
+- `correspondences.npz`: `offsets` (T+1,) int64; `track` (S,) int64: for each
+  input point of frame k (rows offsets[k]:offsets[k+1]) the row m of its
+  nearest tracked point in frame k; `distance` (S,) float32 to it (user units).
+- `input.npz`: `points_k` (N_k, 3) float32, as for the atlas methods.
+- `report.json`: `method`, `config`, `seed`, `device`, `iterations`, `wall_s`,
+  `history`, `notes`, and `surface`: false.
+
+There is no surface.npz (no GLB) and no checkpoint (resume starts again).
+The benchmark's pair-wise scores (bench/compare.py) call the matchers directly.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+import solver
+from solver.api import Progress, _atomic_write, _save_npz
+from solver.baselines.nricp import NricpMatcher, NricpParams
+from solver.config import SolverConfig
+from solver.optimize import Cancelled, normalise_frames, resolve_device
+from solver.sequence import validate_frames
+
+BASELINES = ("nricp", "cc")
+
+
+def reference_index(config: SolverConfig, n_frames: int) -> int:
+    """The tracked frame: config.reference_frame, or the middle frame for -1."""
+    if config.reference_frame == -1:
+        return n_frames // 2
+    if config.reference_frame >= n_frames:
+        raise ValueError(f"parameter 'reference_frame' is {config.reference_frame} but the "
+                         f"sequence has {n_frames} frames")
+    return config.reference_frame
+
+
+def nricp_params(config: SolverConfig) -> NricpParams:
+    return NricpParams(strategy=config.nricp_strategy, source_points=config.nricp_source_points,
+                       k=config.nricp_neighbours, seed=config.seed)
+
+
+def run_baseline(
+    frames: list[np.ndarray],
+    config: SolverConfig,
+    outdir: Path | str,
+    *,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    device: str | None = None,
+) -> dict:
+    """Run config.method ("nricp" or "cc") on frames (T arrays (N_k, 3)) and
+    write the folder described in this module's docstring. Returns the report.
+
+    Raises SequenceError for bad input, ValueError for a bad reference frame,
+    Cancelled when should_stop() returns True (between frames or steps).
+    """
+    if config.method not in BASELINES:
+        raise ValueError(f"run_baseline runs {BASELINES}, not {config.method!r}")
+    started = time.monotonic()
+    frames = validate_frames(frames)
+    if len(frames) < 2:
+        raise ValueError(f"{config.method} needs at least 2 frames, got {len(frames)}")
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(config.seed)
+    notes: list[str] = []
+    kept = []
+    for k, frame in enumerate(frames):
+        if len(frame) > config.max_input_points:
+            frame = frame[np.sort(rng.choice(len(frame), config.max_input_points, replace=False))]
+            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
+        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
+    frames = kept
+    ref = reference_index(config, len(frames))
+    normalised, centre, scale = normalise_frames(frames)
+    total = len(frames) + (config.iterations if config.method == "cc" else 0)
+
+    def report(stage: str, done: int, losses: dict[str, float] | None = None) -> None:
+        if progress is not None:
+            elapsed = time.monotonic() - started
+            eta = elapsed / done * (total - done) if done else None
+            progress(Progress(stage, done, total, min(done / total, 1.0), losses or {},
+                              elapsed, eta))
+
+    def check_stop(where: str) -> None:
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"cancelled {where}")
+
+    report("preparing", 0)
+    _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
+    history: list[dict[str, float]] = []
+    iterations = 0
+    dev = "cpu"
+    if config.method == "nricp":
+        match = NricpMatcher(normalised, nricp_params(config)).match
+    else:
+        from solver.baselines.cc import CCTrainer
+
+        torch_device = resolve_device(device or config.device)
+        dev = str(torch_device)
+        trainer = CCTrainer(normalised, config, torch_device)
+        trainer.run(on_log=lambda it, losses: report("optimising", it, losses),
+                    should_stop=should_stop)
+        history, iterations, match = trainer.history, trainer.iteration, trainer.match
+    n_ref = len(normalised[ref])
+    source_index = np.sort(rng.choice(n_ref, min(config.eval_points, n_ref), replace=False))
+    source = normalised[ref][source_index]
+    tracks = np.empty((len(frames), len(source), 3), dtype=np.float64)
+    for k in range(len(frames)):
+        check_stop(f"while tracking frame {k}")
+        tracks[k] = match(ref, k, source)
+        report("sampling", total - len(frames) + k + 1)
+    points = (tracks * scale + centre).astype(np.float32)
+
+    report("writing", total)
+    sizes = [len(f) for f in frames]
+    track, distance = [], []
+    for k, frame in enumerate(frames):
+        d, m = cKDTree(points[k]).query(frame)
+        track.append(m.astype(np.int64))
+        distance.append(d.astype(np.float32))
+    _save_npz(outdir / "reconstruction.npz", points=points, reference=np.int64(ref),
+              source_index=source_index.astype(np.int64))
+    _save_npz(outdir / "correspondences.npz",
+              offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+              track=np.concatenate(track), distance=np.concatenate(distance))
+    result = {
+        "tcsr_version": solver.__version__,
+        "method": config.method,
+        "preset": config.preset,
+        "seed": config.seed,
+        "config": config.to_dict(),
+        "device": dev,
+        "frames": len(frames),
+        "points_per_frame": sizes,
+        "reference_frame": ref,
+        "iterations": iterations,
+        "wall_s": round(time.monotonic() - started, 3),
+        "normalisation": {"centre": centre.tolist(), "scale": scale},
+        "surface": False,
+        "history": history,
+        "notes": notes,
+    }
+    _atomic_write(outdir / "report.json", lambda tmp: tmp.write_text(json.dumps(result, indent=1)))
+    report("done", total)
+    return result

@@ -1,0 +1,161 @@
+"""The nrICP and CC baselines (solver.baselines) on the project's tiny samples."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from solver.api import Cancelled, run_reconstruction
+from solver.baselines.cc import CCTrainer, DeformationNet, cc_losses, random_triplets
+from solver.baselines.nricp import KnnGraph, NricpMatcher, NricpParams, register, rigid_icp
+from solver.config import make_config
+from solver.evaluation import evaluate_matches, normalise_vertices
+from solver.samples import make_sample
+
+
+@pytest.fixture(scope="module")
+def walker():
+    """4 frames of the walker, ground truth normalised, clouds in the same units."""
+    s = make_sample("walker", n_frames=4, n_points=600, seed=1)
+    gt = s.gt_vertices.astype(np.float64)
+    centre = gt[0].mean(axis=0)
+    scale = (gt[0].max(axis=0) - gt[0].min(axis=0)).max()
+    clouds = [((f - centre) / scale) for f in s.frames]
+    return normalise_vertices(s.gt_vertices), clouds
+
+
+def _rotation(degrees: float) -> np.ndarray:
+    a = np.deg2rad(degrees)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def test_knn_graph_joins_each_point_to_its_neighbours():
+    pts = np.random.default_rng(0).normal(size=(200, 3))
+    graph = KnnGraph(pts, k=6)
+    assert graph.edges.shape[1] == 2 and (graph.edges[:, 0] < graph.edges[:, 1]).all()
+    assert len(np.unique(graph.edges, axis=0)) == len(graph.edges)
+    _, nbr = cKDTree(pts).query(pts, k=7)
+    edges = {tuple(e) for e in graph.edges.tolist()}
+    assert all((min(i, j), max(i, j)) in edges for i in range(200) for j in nbr[i, 1:])
+    with pytest.raises(ValueError, match="more than k"):
+        KnnGraph(pts[:5], k=6)
+
+
+def test_rigid_icp_recovers_a_small_rigid_motion(walker):
+    _, clouds = walker
+    src = clouds[0]
+    moved = src @ _rotation(12).T + np.array([0.05, -0.02, 0.03])
+    matrix = rigid_icp(src, moved)
+    assert np.allclose(matrix[:3, :3], _rotation(12), atol=0.03)
+    assert abs(np.linalg.det(matrix[:3, :3]) - 1) < 1e-6  # no scale, no reflection
+
+
+def test_register_lands_on_the_target_and_beats_rigid(walker):
+    _, clouds = walker
+    params = NricpParams(source_points=300)
+    src, tgt = clouds[0][:300], clouds[3]
+    out = register(src, tgt, params)
+    assert out.shape == src.shape
+    to_target = cKDTree(tgt).query(out)[0].mean()
+    start = cKDTree(tgt).query(src)[0].mean()
+    assert to_target < 0.5 * start
+
+
+@pytest.mark.parametrize("strategy", ["direct", "propagate-nn", "propagate-hungarian",
+                                      "propagate-deform"])
+def test_nricp_strategies_beat_no_correspondence(walker, strategy):
+    gt, clouds = walker
+    matcher = NricpMatcher(clouds, NricpParams(strategy=strategy, source_points=300))
+    scores = evaluate_matches(matcher.match, gt, n_pairs=3, seed=2)
+    # Identity (each vertex stays where it is) is the trivial prediction to beat.
+    identity = evaluate_matches(lambda a, b, p: p, gt, n_pairs=3, seed=2)
+    assert scores.CD is None
+    assert scores.sL2 < identity.sL2, (strategy, scores, identity)
+    if strategy == "propagate-hungarian":
+        index = matcher.step_map(0, 1)
+        assert len(np.unique(index)) == len(index)  # a bijection
+    assert np.array_equal(matcher.match(2, 2, clouds[2][:5]), clouds[2][:5])
+
+
+def test_nricp_params_reject_bad_values():
+    with pytest.raises(ValueError, match="strategy"):
+        NricpParams(strategy="hungarian")
+    with pytest.raises(ValueError, match="nricp_strategy"):
+        make_config("nricp", nricp_strategy="nope")
+
+
+def test_random_triplets_are_distinct():
+    t = random_triplets(5, 50, np.random.default_rng(0))
+    assert t.shape == (50, 3) and all(len(set(r)) == 3 for r in t.tolist())
+    two = random_triplets(2, 10, np.random.default_rng(0))
+    assert (two[:, 0] != two[:, 1]).all() and (two[:, 0] == two[:, 2]).all()
+
+
+def test_deformation_net_starts_as_identity_and_losses_vanish_on_identical_frames():
+    torch.manual_seed(0)
+    net = DeformationNet(16, (16, 32), (32, 32))
+    x = torch.rand(2, 3, 50, 3)
+    codes = torch.zeros(2, 16)
+    assert torch.equal(net(x[:, 0], codes, codes), x[:, 0])
+    same = x[:, :1].expand(-1, 3, -1, -1).contiguous()
+    losses = cc_losses(net, same, 1.0)
+    assert float(losses["total"].detach()) == pytest.approx(0.0, abs=1e-6)  # float32 Chamfer
+    assert float(cc_losses(net, x, 1.0)["chamfer"].detach()) > 1e-3
+
+
+def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
+    return float((cKDTree(q).query(p)[0] ** 2).mean() + (cKDTree(p).query(q)[0] ** 2).mean())
+
+
+def test_cc_training_deforms_frames_towards_each_other(walker):
+    _, clouds = walker
+    config = make_config("cc", iterations=150, points_per_frame=200, code_size=32,
+                         encoder_widths=(32, 64), decoder_widths=(64, 64), log_every=10,
+                         learning_rate=1e-3)
+    trainer = CCTrainer(clouds, config, torch.device("cpu"))
+    trainer.run()
+    assert trainer.iteration == 150 and len(trainer.history) == 15
+    moved = trainer.match(0, 3, clouds[0])
+    assert moved.shape == clouds[0].shape and np.isfinite(moved).all()
+    assert _chamfer(moved, clouds[3]) < 0.85 * _chamfer(clouds[0], clouds[3])
+
+
+@pytest.mark.parametrize("method", ["nricp", "cc"])
+def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
+    _, clouds = walker
+    frames = [(c * 2.0 + 5.0).astype(np.float32) for c in clouds]  # user units
+    extra = ({"nricp_source_points": 200, "nricp_strategy": "propagate-deform"}
+             if method == "nricp" else
+             {"iterations": 20, "points_per_frame": 100, "code_size": 16,
+              "encoder_widths": (16, 32), "decoder_widths": (32,), "log_every": 5})
+    config = make_config(method, eval_points=150, **extra)
+    seen = []
+    report = run_reconstruction(frames, config, tmp_path, progress=seen.append)
+    assert report["method"] == method and report["surface"] is False
+    fractions = [p.fraction for p in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    with np.load(tmp_path / "reconstruction.npz") as rec:
+        points, ref, idx = rec["points"], int(rec["reference"]), rec["source_index"]
+    assert points.shape == (4, 150, 3) and ref == 2
+    assert np.allclose(points[ref], frames[ref][idx], atol=1e-5)  # identity on its own frame
+    # Tracked points stay near each frame's cloud (user units: the shape is ~2 across).
+    for k in range(4):
+        assert cKDTree(frames[k]).query(points[k])[0].mean() < 0.2
+    with np.load(tmp_path / "correspondences.npz") as c:
+        assert c["offsets"][-1] == sum(len(f) for f in frames)
+        assert c["track"].max() < 150 and len(c["distance"]) == len(c["track"])
+    saved = json.loads((tmp_path / "report.json").read_text())
+    assert saved["reference_frame"] == 2 and saved["config"]["method"] == method
+
+
+def test_run_baseline_cancels_and_checks_the_reference(tmp_path, walker):
+    _, clouds = walker
+    config = make_config("nricp", nricp_source_points=100, eval_points=50)
+    with pytest.raises(Cancelled):
+        run_reconstruction(clouds, config, tmp_path, should_stop=lambda: True)
+    with pytest.raises(ValueError, match="reference_frame"):
+        run_reconstruction(clouds, make_config("nricp", reference_frame=9), tmp_path)
