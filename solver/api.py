@@ -95,6 +95,11 @@ def run_reconstruction(
         SequenceError: bad input, before any optimisation.
         Cancelled: should_stop returned True.
     """
+    if config.method in ("nricp", "cc"):  # baselines without an atlas: solver.baselines.run
+        from solver.baselines.run import run_baseline
+
+        return run_baseline(frames, config, outdir, progress=progress, should_stop=should_stop,
+                            device=device)
     started = time.monotonic()
     frames = validate_frames(frames)
     outdir = Path(outdir)
