@@ -19,6 +19,8 @@ import numpy as np
 import torch
 
 import solver
+from solver.align import align_sequence
+from solver.align import apply as apply_rigid
 from solver.config import SolverConfig
 from solver.correspondence import CorrespondenceMaps
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device
@@ -117,6 +119,15 @@ def run_reconstruction(
         kept.append(np.ascontiguousarray(frame, dtype=np.float32))
     frames = kept
     normalised, centre, scale = normalise_frames(frames)
+    rotations = translations = None
+    if config.align_frames:
+        rotations, translations = align_sequence(normalised, seed=config.seed)
+        normalised = [apply_rigid(f, r, t).astype(np.float32)
+                      for f, r, t in zip(normalised, rotations, translations, strict=True)]
+        angle = np.degrees(np.arccos(np.clip((np.trace(rotations, axis1=1, axis2=2) - 1) / 2,
+                                             -1, 1))).max()
+        notes.append(f"frames rigidly pre-aligned to the middle frame (largest turn "
+                     f"{angle:.0f} degrees)")
 
     def report_progress(stage: str, iteration: int, fraction: float, losses=None, eta=None):
         if progress is not None:
@@ -144,7 +155,8 @@ def run_reconstruction(
     trainer.save(checkpoint)
 
     report_progress("sampling", state.iteration, OPTIMISING_SHARE)
-    recon = Reconstruction(trainer.model, normalised, centre, scale, config, dev)
+    recon = Reconstruction(trainer.model, normalised, centre, scale, config, dev,
+                           rotations, translations)
     patch_ok = recon.patch_ok()
     if not patch_ok.all():
         notes.append(f"collapsed patches dropped: {np.flatnonzero(~patch_ok).tolist()}")
@@ -174,6 +186,8 @@ def run_reconstruction(
         "optimisation_s": round(state.elapsed_s, 3),
         "wall_s": round(time.monotonic() - started, 3),
         "normalisation": {"centre": centre.tolist(), "scale": scale},
+        "alignment": None if rotations is None else {
+            "rotations": rotations.tolist(), "translations": translations.tolist()},
         "patch_ok": patch_ok.tolist(),
         "history": state.history,
         "notes": notes,

@@ -46,8 +46,11 @@ class SolverConfig:
     code_size: int = 256
     encoder_widths: tuple[int, ...] = (64, 128, 256)
     decoder_widths: tuple[int, ...] = (128, 128, 128)
+    frame_offsets: bool = True  # a learned code offset per frame on top of PointNet's
+    frame_offset_lr_scale: float = 10.0  # their learning rate relative to the rest
+    align_frames: bool = True  # rigid pre-alignment to the middle frame (solver.align)
     place_patches: bool = True  # start from flat squares spread over the middle frame
-    code_gain: float = 0.0  # scale of the code's initial weights (0: one atlas for all)
+    code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     # Optimisation.
     iterations: int = 3000
@@ -117,6 +120,8 @@ _PAPER: dict[str, Any] = {
     "rigid_copies": 12,
     "delta": 1,
     "place_patches": False,
+    "align_frames": False,
+    "frame_offsets": False,
     "code_gain": 1.0,
     "output_gain": 1.0,
 }
@@ -141,6 +146,9 @@ _HELP: dict[str, str] = {
     "code_size": "latent code size of each frame",
     "encoder_widths": "PointNet per-point MLP widths (last = code size before the head)",
     "decoder_widths": "hidden widths of each patch's MLP",
+    "frame_offsets": "learn a code offset per frame on top of the PointNet code",
+    "frame_offset_lr_scale": "learning rate of the per-frame code offsets, relative",
+    "align_frames": "rigidly pre-align every frame to the middle frame's pose (ICP chain)",
     "place_patches": "start from flat squares spread over the middle frame (data-dependent)",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",
@@ -229,6 +237,7 @@ def _check(config: SolverConfig) -> None:
     need(len(config.decoder_widths) >= 1, "decoder_widths", "a non-empty list")
     for name in ("encoder_widths", "decoder_widths"):
         need(all(1 <= w <= 8192 for w in getattr(config, name)), name, "widths in 1..8192")
+    need(config.frame_offset_lr_scale > 0, "frame_offset_lr_scale", "> 0")
     need(config.code_gain >= 0, "code_gain", ">= 0")
     need(config.output_gain >= 0, "output_gain", ">= 0")
     need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")

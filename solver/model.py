@@ -142,7 +142,12 @@ class AtlasDecoder(nn.Module):
 
 
 class AtlasModel(nn.Module):
-    """Encoder + decoder: point clouds to codes, codes and UV points to atlases."""
+    """Encoder + decoder: point clouds to codes, codes and UV points to atlases.
+
+    With n_frames > 0 each frame also has a learned code offset (init 0):
+    code_k = PointNet(points_k) + offset_k, so every frame gets a direct
+    gradient from its own fit instead of only through the shared encoder.
+    """
 
     def __init__(
         self,
@@ -150,17 +155,28 @@ class AtlasModel(nn.Module):
         code_size: int,
         encoder_widths: tuple[int, ...],
         decoder_widths: tuple[int, ...],
+        n_frames: int = 0,
     ) -> None:
         super().__init__()
         self.encoder = PointNetEncoder(encoder_widths, code_size)
         self.decoder = AtlasDecoder(n_patches, code_size, decoder_widths)
+        self.frame_offsets = nn.Parameter(torch.zeros(n_frames, code_size))
+
+    def codes(self, points: torch.Tensor, frame_ids: torch.Tensor) -> torch.Tensor:
+        """(B, C) codes of point clouds (B, N, 3) of frames frame_ids (B,)."""
+        codes = self.encoder(points)
+        if self.frame_offsets.shape[0]:
+            codes = codes + self.frame_offsets[frame_ids]
+        return codes
 
     @property
     def n_patches(self) -> int:
         return self.decoder.n_patches
 
 
-def initial_patches(points: np.ndarray, n_patches: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def initial_patches(
+    points: np.ndarray, n_patches: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Flat squares spread over a point cloud, for `AtlasDecoder.place_patches`.
 
     Centres by farthest-point sampling; each square spans the two principal

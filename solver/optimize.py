@@ -62,9 +62,10 @@ def normalise_frames(
     return out, centre, scale
 
 
-def build_model(config: SolverConfig) -> AtlasModel:
+def build_model(config: SolverConfig, n_frames: int) -> AtlasModel:
     return AtlasModel(
-        config.n_patches, config.code_size, config.encoder_widths, config.decoder_widths
+        config.n_patches, config.code_size, config.encoder_widths, config.decoder_widths,
+        n_frames=n_frames if config.frame_offsets else 0,
     )
 
 
@@ -81,14 +82,21 @@ class Trainer:
         self.config = config
         self.device = device
         torch.manual_seed(config.seed)
-        self.model = build_model(config)
+        self.model = build_model(config, len(frames))
         self.model.decoder.reset_parameters(config.code_gain, config.output_gain)
         if config.place_patches:
             middle = frames[len(frames) // 2]
             centres, axes = initial_patches(middle, config.n_patches, config.seed)
             self.model.decoder.place_patches(torch.from_numpy(centres), torch.from_numpy(axes))
         self.model = self.model.to(device)
-        self.optimiser = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        offsets = [self.model.frame_offsets]
+        others = [p for name, p in self.model.named_parameters() if name != "frame_offsets"]
+        self.optimiser = torch.optim.Adam(
+            [{"params": others, "scale": 1.0},
+             {"params": offsets, "scale": config.frame_offset_lr_scale}],
+            lr=config.learning_rate,
+        )
+        self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
         self.sampler = FrameSampler(
             len(frames),
@@ -129,6 +137,7 @@ class Trainer:
         progress = self.state.iteration / max(cfg.iterations, 1)
         pairs = self.sampler.pairs(progress, cfg.pairs_per_step, self.rng)
         frame_ids = pairs.reshape(-1)  # i0, j0, i1, j1, ...
+        self._warm_start_offsets(frame_ids)
         points = self.draw_points(frame_ids)  # (B, N, 3)
         batch = points.shape[0]
         per_patch = max(cfg.atlas_points // cfg.n_patches, 1)
@@ -136,7 +145,8 @@ class Trainer:
 
         use_rigid = cfg.alpha_rigid > 0 and cfg.rigid_copies > 1
         need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
-        codes = self.model.encoder(points)
+        ids = torch.as_tensor(frame_ids, device=self.device)
+        codes = self.model.codes(points, ids)
         surface, jac = self.model.decoder(uv, codes, jacobian=need_metric)
         flat = surface.reshape(batch, -1, 3)
         cd_per_frame, nearest = chamfer(flat, points)
@@ -163,9 +173,10 @@ class Trainer:
             rot = rot.view(batch, copies, 3, 3)
             trans = trans.view(batch, copies, 1, 3)
             moved = torch.einsum("bnj,bokj->bonk", points, rot) + trans  # (B, O, N, 3)
-            moved_codes = self.model.encoder(moved.reshape(batch * copies, -1, 3))
+            moved_codes = self.model.codes(moved.reshape(batch * copies, -1, 3),
+                                           ids.repeat_interleave(copies))
             moved_surface, _ = self.model.decoder(uv, moved_codes)
-            moved_surface = moved_surface.view(batch, copies, -1, 3)
+            moved_surface = moved_surface.reshape(batch, copies, -1, 3)
             anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
             target = torch.einsum("bmj,bokj->bomk", anchor.detach(), rot) + trans
             loss_rigid = rigid_target_loss(moved_surface, target)
@@ -173,12 +184,27 @@ class Trainer:
             losses["rigid"] = loss_rigid
 
         for group in self.optimiser.param_groups:
-            group["lr"] = self.learning_rate(self.state.iteration)
+            group["lr"] = self.learning_rate(self.state.iteration) * group["scale"]
         self.optimiser.zero_grad(set_to_none=True)
         total.backward()
         self.optimiser.step()
         self.state.iteration += 1
         return {"total": float(total.detach()), **{k: float(v.detach()) for k, v in losses.items()}}
+
+    @torch.no_grad()
+    def _warm_start_offsets(self, frame_ids: np.ndarray) -> None:
+        """A frame entering the window starts from its nearest seen frame's code
+        offset (progressive sampling then grows the atlas frame by frame)."""
+        if not self.model.frame_offsets.shape[0]:
+            return
+        for k in np.unique(frame_ids):
+            if self.seen[k]:
+                continue
+            seen = np.flatnonzero(self.seen)
+            if seen.size:
+                nearest = seen[np.argmin(np.abs(seen - k))]
+                self.model.frame_offsets[k] = self.model.frame_offsets[nearest]
+            self.seen[k] = True
 
     # -- loop -------------------------------------------------------------------
     def run(
@@ -234,6 +260,7 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimiser": self.optimiser.state_dict(),
             "sampler": self.sampler.state_dict(),
+            "seen": self.seen.copy(),
             "rng": self.rng.bit_generator.state,
             "generator": self.generator.get_state(),
             "state": self.state.__dict__,
@@ -258,6 +285,7 @@ class Trainer:
         self.model.load_state_dict(payload["model"])
         self.optimiser.load_state_dict(payload["optimiser"])
         self.sampler.load_state_dict(payload["sampler"])
+        self.seen = np.asarray(payload["seen"], dtype=bool).copy()
         self.rng.bit_generator.state = payload["rng"]
         self.generator.set_state(payload["generator"])
         self.state = TrainingState(**payload["state"])

@@ -32,6 +32,8 @@ class Reconstruction:
         scale: float,
         config: SolverConfig,
         device: torch.device,
+        rotations: np.ndarray | None = None,
+        translations: np.ndarray | None = None,
     ) -> None:
         self.model = model.eval()
         self.config = config
@@ -39,6 +41,10 @@ class Reconstruction:
         self.centre = np.asarray(centre, dtype=np.float64)
         self.scale = float(scale)
         self.frames = frames
+        t = len(frames)
+        # Rigid pre-alignment (solver.align): training frame k = normalised @ R_k^T + t_k.
+        self.rotations = np.tile(np.eye(3), (t, 1, 1)) if rotations is None else rotations
+        self.translations = np.zeros((t, 3)) if translations is None else translations
         self.codes = self._frame_codes(frames)  # (T, C)
 
     @property
@@ -52,18 +58,23 @@ class Reconstruction:
         gen = torch.Generator().manual_seed(self.config.seed + 1)
         n = self.config.points_per_frame
         codes = []
-        for frame in frames:
+        for k, frame in enumerate(frames):
             cloud = torch.from_numpy(frame)
             if cloud.shape[0] >= n:
                 idx = torch.stack([torch.randperm(cloud.shape[0], generator=gen)[:n]
                                    for _ in range(draws)])
             else:
                 idx = torch.randint(cloud.shape[0], (draws, n), generator=gen)
-            codes.append(self.model.encoder(cloud[idx].to(self.device)).mean(dim=0))
+            ids = torch.full((draws,), k, dtype=torch.long, device=self.device)
+            codes.append(self.model.codes(cloud[idx].to(self.device), ids).mean(dim=0))
         return torch.stack(codes)
 
     def to_user(self, points: np.ndarray) -> np.ndarray:
-        return (points * self.scale + self.centre).astype(np.float32)
+        """Training coordinates (T, ..., 3), first axis all frames, to the user's."""
+        shape = points.shape
+        flat = points.reshape(shape[0], -1, 3) - self.translations[:, None, :]
+        flat = np.einsum("tnj,tjk->tnk", flat, self.rotations)  # undo x @ R^T + t
+        return (flat * self.scale + self.centre).astype(np.float32).reshape(shape)
 
     @torch.no_grad()
     def evaluate(
@@ -104,13 +115,17 @@ class Reconstruction:
         patch (M,) int16; row m is the same atlas point in every frame."""
         total = total or self.config.eval_points
         uv, patch = scoring_uv(self.model.n_patches, patch_ok, total, seed=self.config.seed)
-        points = np.empty((self.n_frames, total, 3), dtype=np.float32)
+        # One evaluation: every patch at the first `width` points of the set,
+        # then each row picks its own patch and slot.
+        slot = np.zeros(total, dtype=np.int64)
         for p in np.unique(patch):
             rows = np.flatnonzero(patch == p)
-            per_patch = np.zeros((self.model.n_patches, len(rows), 2), dtype=np.float32)
-            per_patch[p] = uv[rows]
-            pts, _ = self.evaluate(per_patch)
-            points[:, rows] = self.to_user(pts[:, p])
+            slot[rows] = np.arange(len(rows))
+        width = int(slot.max()) + 1
+        first = np.flatnonzero(patch == patch[0])
+        packed = np.broadcast_to(uv[first[:width]], (self.model.n_patches, width, 2))
+        pts, _ = self.evaluate(packed)  # (T, P, width, 3)
+        points = self.to_user(pts[:, patch.astype(np.int64), slot])
         return points, uv, patch
 
     def surface_grid(self, resolution: int | None = None) -> tuple[np.ndarray, np.ndarray]:
