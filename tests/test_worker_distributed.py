@@ -67,33 +67,10 @@ def cluster(tmp_path_factory):
     redis.Redis.from_url("redis://127.0.0.1:6379/0").delete(queue)
 
 
-def test_job_runs_on_a_separate_worker(cluster, tmp_path) -> None:
-    w = cluster["start_worker"]("w1")
-    with Client(cluster["api"].url) as c:
-        info = wait_for(lambda: (i := c.info())["workers"] and i, 60, "the worker to answer")
-        assert "w1@test" in info["workers"] and info["embedded_worker"] is False
-        job = c.submit_sample("sheet", params={**TINY, "iterations": 150},
-                              sample_options={"n_frames": 3, "n_points": 300})
-        done = c.wait(job["id"], timeout=180)
-        assert done["status"] == "succeeded", (done["error"], w.output()[-3000:])
-        assert done["worker"].startswith("w1@test")
-        assert set(done["metrics"]) >= {"sL2", "AUC"}
-        points, nearest = c.correspondences(job["id"], 0, 2)
-        assert points.shape == (300, 3) and nearest.max() < 300
-        glb = c.download(job["id"], "animation.glb", tmp_path / "a.glb")
-        assert glb.read_bytes()[:4] == b"glTF"
-    # the rows are in PostgreSQL, in the test's own schema
-    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test") as conn:
-        n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
-                         "WHERE job_id = %s", (job["id"],)).fetchone()[0]
-    assert n == 3
-
-
 def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
     """SIGKILL the worker mid-job: the stale heartbeat requeues the job, a new worker
     resumes it from its checkpoint, and nothing is lost or duplicated."""
-    total = 1500
-    cluster["stop_workers"]()  # one worker only, so that the one killed runs the job
+    total = 700
     w = cluster["start_worker"]("w2")
     with Client(cluster["api"].url) as c:
         wait_for(lambda: "w2@test" in c.info()["workers"], 60, "worker w2")
@@ -102,7 +79,7 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         ckpt = cluster["root"] / "shared" / "jobs" / jid / "run" / "checkpoint.pt"
-        wait_iterating(c, jid, 200, also=ckpt.exists)
+        wait_iterating(c, jid, 150, also=ckpt.exists)
         assert c.job(jid)["worker"].startswith("w2@test")
         w.kill()
         at_kill = c.job(jid)
@@ -130,14 +107,15 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
     assert n == 3
 
 
-def test_stopped_worker_hands_its_job_back(cluster) -> None:
+def test_stopped_worker_hands_its_job_back(cluster, tmp_path) -> None:
     """SIGTERM (warm shutdown) mid-job: the job checkpoints, goes back to the queue at
-    once (no heartbeat timeout) and the next worker finishes it."""
+    once (no heartbeat timeout) and the next worker finishes it: results, metrics,
+    correspondences and GLBs served by the API, rows in PostgreSQL."""
     cluster["stop_workers"]()
     w = cluster["start_worker"]("w4")
     with Client(cluster["api"].url) as c:
         wait_for(lambda: "w4@test" in c.info()["workers"], 60, "worker w4")
-        job = c.submit_sample("sheet", params={**TINY, "iterations": 1200},
+        job = c.submit_sample("sheet", params={**TINY, "iterations": 600},
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         wait_iterating(c, jid, 100)
@@ -146,6 +124,18 @@ def test_stopped_worker_hands_its_job_back(cluster) -> None:
         back = c.job(jid)
         assert back["status"] == "queued" and back["stage"] == "interrupted", back
         cluster["start_worker"]("w5")
+        info = wait_for(lambda: (i := c.info())["workers"] and i, 60, "worker w5")
+        assert info["workers"] == ["w5@test"] and info["embedded_worker"] is False
         done = c.wait(jid, timeout=240)
         assert done["status"] == "succeeded" and done["attempts"] == 2
         assert done["worker"].startswith("w5@test")
+        assert set(done["metrics"]) >= {"sL2", "AUC"}
+        points, nearest = c.correspondences(jid, 0, 2)
+        assert points.shape == (300, 3) and nearest.max() < 300
+        glb = c.download(jid, "animation.glb", tmp_path / "a.glb")
+        assert glb.read_bytes()[:4] == b"glTF"
+    # the rows are in PostgreSQL, in the test's own schema
+    with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test") as conn:
+        n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
+                         "WHERE job_id = %s", (jid,)).fetchone()[0]
+    assert n == 3
