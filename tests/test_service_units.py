@@ -145,3 +145,25 @@ def test_concurrent_migrations_on_postgresql() -> None:
     finally:
         with psycopg.connect(admin, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")
+
+
+def test_api_process_stays_torch_free(tmp_path) -> None:
+    """The API (without its embedded worker) answers its routes without loading torch."""
+    import sys
+
+    code = f"""
+import sys
+from fastapi.testclient import TestClient
+from service.app import create_app
+from service.settings import Settings
+with TestClient(create_app(Settings(data_dir={str(tmp_path)!r}))) as c:
+    for path in ("info", "samples", "parameters", "jobs", "health"):
+        assert c.get("/api/v1/" + path).status_code == 200, path
+    r = c.post("/api/v1/jobs/from-sample", json={{"sample": "sheet", "params": {{}}}})
+    assert r.status_code == 201, r.text
+print("torch" in sys.modules)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=base_env(), timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "False"
