@@ -106,6 +106,7 @@ def serve(args: argparse.Namespace) -> int:
     settings = Settings(**overrides)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: "
                                                    "%(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     auth = settings.auth_enabled()
     if auth and not settings.token_map():
         print("tcsr serve: note: auth is on and TCSR_TOKENS is empty; only tokens made "

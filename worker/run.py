@@ -35,6 +35,7 @@ def run_worker(args: argparse.Namespace) -> int:
         return 2
     logging.basicConfig(level=args.loglevel.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     from worker.app import app
 
     argv = ["worker", "--loglevel", args.loglevel, "-Q", app.conf.task_default_queue,
