@@ -121,8 +121,10 @@ class Client:
                 "job_id": job_id or str(uuid.uuid4())}
         return self.request("POST", "/jobs/from-sample", json=body).json()
 
-    def job(self, job_id: str) -> dict:
-        return self.request("GET", f"/jobs/{job_id}").json()
+    def job(self, job_id: str, frames: bool = False) -> dict:
+        """The job's state; `frames` adds per-frame point counts and bounding boxes."""
+        params = {"frames": "true"} if frames else None
+        return self.request("GET", f"/jobs/{job_id}", params=params).json()
 
     def jobs(self, status: str | None = None, limit: int = 50, offset: int = 0) -> dict:
         params: dict[str, Any] = {"limit": limit, "offset": offset}

@@ -86,7 +86,7 @@ def summary(job: Job) -> JobSummary:
     )
 
 
-def detail(job: Job, state: ServiceState) -> JobDetail:
+def detail(job: Job, state: ServiceState, with_frames: bool = True) -> JobDetail:
     """The full view of a job (loads its history, metrics and frames)."""
     base = summary(job).model_dump()
     return JobDetail(
@@ -95,7 +95,7 @@ def detail(job: Job, state: ServiceState) -> JobDetail:
                       for r in job.loss_records],
         metrics={m.name: m.value for m in job.metrics},
         frames=[FrameInfo(index=f.index, n_points=f.n_points, bbox_min=f.bbox_min,
-                          bbox_max=f.bbox_max) for f in job.frames],
+                          bbox_max=f.bbox_max) for f in job.frames] if with_frames else None,
         assets=state.list_assets(job.id) if job.status == JobStatus.succeeded else [],
     )
 
@@ -283,15 +283,21 @@ def list_jobs(
 
 @router.get("/jobs/{job_id}", response_model=JobDetail, tags=["jobs"],
             summary="A job's status, progress, losses, timings and metrics")
-def get_job(job_id: str, state: State, user: User) -> Response:
+def get_job(
+    job_id: str, state: State, user: User,
+    frames: Annotated[bool, Query(description="include the per-frame point counts and "
+                                              "bounding boxes")] = False,
+) -> Response:
     with state.db.session() as s:
-        job = s.scalar(select(Job).where(Job.id == job_id, Job.owner == user).options(
-            selectinload(Job.frames), selectinload(Job.loss_records),
-            selectinload(Job.metrics)))
+        loads = [selectinload(Job.loss_records), selectinload(Job.metrics)]
+        if frames:
+            loads.append(selectinload(Job.frames))
+        job = s.scalar(select(Job).where(Job.id == job_id, Job.owner == user).options(*loads))
         if job is None:
             raise HTTPException(404, f"no job {job_id!r}")
         # serialised here once (a returned model would be validated a second time)
-        return Response(detail(job, state).model_dump_json(), media_type="application/json")
+        body = detail(job, state, with_frames=frames).model_dump_json()
+        return Response(body, media_type="application/json")
 
 
 @router.get("/jobs/{job_id}/events", tags=["jobs"], response_class=StreamingResponse,

@@ -72,7 +72,7 @@ class JobDetail(JobSummary):
     device: str | None = None
     loss_history: list[LossPoint]
     metrics: dict[str, float]
-    frames: list[FrameInfo]
+    frames: list[FrameInfo] | None = Field(None, description="with ?frames=true")
     assets: list[str] = Field(description="asset names ready for download")
 
 

@@ -71,7 +71,7 @@ def test_startup_message_and_info(server) -> None:
     assert httpx.get(f"{server.url}/api/v1/health").json()["database"] is True
 
 
-def test_job_runs_to_the_end_with_rising_progress(finished) -> None:
+def test_job_runs_to_the_end_with_rising_progress(finished, alice) -> None:
     job, seen, _ = finished
     assert job["status"] == "succeeded", job["error"]
     progress = [s["progress"] for s in seen]
@@ -82,7 +82,9 @@ def test_job_runs_to_the_end_with_rising_progress(finished) -> None:
     its = [h["iteration"] for h in job["loss_history"]]
     assert its and its == sorted(set(its))
     assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}
-    assert len(job["frames"]) == 4 and all(f["n_points"] == 400 for f in job["frames"])
+    assert job["frames"] is None
+    frames = alice.job(job["id"], frames=True)["frames"]
+    assert len(frames) == 4 and all(f["n_points"] == 400 for f in frames)
     for name in ("animation.glb", "frames/0.glb", "frames/3.glb", "reconstruction.npz",
                  "input.npz"):
         assert name in job["assets"]
