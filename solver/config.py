@@ -47,7 +47,7 @@ class SolverConfig:
     encoder_widths: tuple[int, ...] = (64, 128, 256)
     decoder_widths: tuple[int, ...] = (128, 128, 128)
     frame_offsets: bool = True  # a learned code offset per frame on top of PointNet's
-    frame_offset_lr_scale: float = 10.0  # their learning rate relative to the rest
+    frame_offset_lr_scale: float = 1.0  # their learning rate relative to the rest
     align_frames: bool = True  # rigid pre-alignment to the middle frame (solver.align)
     place_patches: bool = True  # start from flat squares spread over the middle frame
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)

@@ -139,13 +139,14 @@ class Reconstruction:
         return self.to_user(pts).reshape(self.n_frames, -1, r, r, 3), axis
 
     def project(
-        self, frame: int, points: np.ndarray, patch_ok: np.ndarray, dense: int = 48,
-        newton_steps: int = 3,
+        self, frame: int, points: np.ndarray, patch_ok: np.ndarray, dense: int = 40,
+        newton_steps: int = 0,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Each point's nearest atlas point on surface `frame`.
 
-        Nearest of a dense grid (dense x dense per kept patch), then a few
-        Gauss-Newton steps in (u, v), clipped to the unit square.
+        Nearest of a dense grid (dense x dense per kept patch: about 1/40 of a
+        patch's side), then optionally Gauss-Newton steps in (u, v), clipped to
+        the unit square (each costs about three atlas evaluations per point).
         Args:
             points: (N, 3) normalised.
         Returns:
