@@ -13,7 +13,9 @@ Methods (pair-wise ones predict each scored pair (A, B) directly, as in the pape
 - cpd: Coherent Point Drift, deformable (rustcpd, low rank 300, normalised inputs);
 - fmaps: functional maps on point clouds (pyfmaps: robust point-cloud Laplacian,
   WKS descriptors, ZoomOut refinement);
-- icp: rigid ICP (open3d), the floor.
+- icp: rigid ICP (open3d), the floor;
+- identity: every point stays where it is (a reference: on a sequence that
+  moves little, it is a hard floor to beat with random pairs).
 Peers come from the `bench` extra (pip install -e '.[bench]'); a missing one
 is reported as such in its row.
 
@@ -39,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import prepare
 
-METHODS = ("our", "nricp", "cc", "cpd", "fmaps", "icp")
+METHODS = ("our", "nricp", "cc", "cpd", "fmaps", "icp", "identity")
 PEER_POINTS = 2000  # points per frame given to the peers (subsampled once per frame)
 
 Match = Callable[[int, int, np.ndarray], np.ndarray]
@@ -162,6 +164,8 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
         trainer = CCTrainer(clouds, config, resolve_device(args.device))
         trainer.run()
         match = trainer.match
+    elif method == "identity":
+        match = lambda a, b, points: points  # noqa: E731
     else:
         match = {"cpd": cpd_match, "fmaps": fmaps_match, "icp": icp_match}[method](
             clouds, args.seed)
@@ -171,7 +175,8 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
 def label(method: str, args) -> str:
     return {"our": f"our ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
             "cc": f"CC {args.cc_iterations} it", "cpd": "CPD (rustcpd)",
-            "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)"}[method]
+            "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
+            "identity": "identity (no motion)"}[method]
 
 
 def run_method(method: str, sequence: str, variant: str, gt, clouds, args) -> dict:
