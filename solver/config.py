@@ -53,7 +53,7 @@ class SolverConfig:
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     # Optimisation.
-    iterations: int = 3000
+    iterations: int = 6000
     learning_rate: float = 1e-3
     lr_drops: tuple[float, ...] = (0.8, 0.9)  # fractions of iterations; lr /= 10 at each
     pairs_per_step: int = 2
@@ -102,8 +102,19 @@ class SolverConfig:
         return make_config(method, preset, **data)
 
 
-# The `fast` preset: tuned on walking_cat on a 2-core CPU (see bench/accuracy.py).
-_FAST: dict[str, Any] = {}
+# The `fast` preset: tuned on walking_cat on a 2-core CPU with bench/accuracy.py;
+# docs/SOLVER.md has the measurements behind each choice. Besides the
+# dataclass defaults above (place_patches, align_frames, frame_offsets):
+_FAST: dict[str, Any] = {
+    # Many frames a step, few points each: the shared decoder then drifts less
+    # between the frames it sees (AUC 81 -> 90 at 2,000 steps, cheaper steps).
+    "pairs_per_step": 8,
+    "points_per_frame": 250,
+    "atlas_points": 250,
+    # The global rotation is taken out by the rigid pre-alignment, so L_rigid's
+    # rotated copies (3-4x the cost of a step) are off; the paper preset keeps them.
+    "alpha_rigid": 0.0,
+}
 
 # The published settings (Bednarik et al., TPAMI; the supplementary's table).
 _PAPER: dict[str, Any] = {

@@ -29,7 +29,7 @@ def sample():
 def finished(sample, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     seen = []
-    config = make_config("our", "fast", iterations=40, **TINY)
+    config = make_config("our", "fast", iterations=40, alpha_rigid=0.1, **TINY)
     report = run_reconstruction(sample.frames, config, out, progress=seen.append)
     return out, report, seen
 
@@ -128,8 +128,10 @@ def test_every_method_runs(sample, tmp_path) -> None:
 
 
 def test_paper_preset_runs_a_few_steps(sample, tmp_path) -> None:
+    # The published architecture and losses; fewer points so it stays a smoke test.
     config = make_config("our", "paper", iterations=2, log_every=1, eval_points=200,
-                         mesh_resolution=4, rigid_copies=3)
+                         mesh_resolution=4, rigid_copies=3, points_per_frame=200,
+                         atlas_points=200, max_input_points=300)
     assert config.code_size == 1024 and config.decoder_widths == (1026, 513, 256)
     report = run_reconstruction(sample.frames[:3], config, tmp_path)
     assert report["iterations"] == 2
