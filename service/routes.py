@@ -386,6 +386,42 @@ def delete_job(job_id: str, state: State, user: User) -> Response:
 
 # --------------------------------------------------------------------------- results
 
+SURFACE_ASSET_RE = re.compile(r"^(animation\.glb|surface\.npz|frames/\d{1,5}\.glb)$")
+
+
+def _has_surface(state: ServiceState, job: Job) -> bool:
+    """False when the job's method wrote no surface (report.json "surface": false,
+    the baselines nricp and cc)."""
+    try:
+        report = json.loads(state.store.path(job.id, "assets/report.json").read_text())
+    except (OSError, ValueError):
+        return True
+    return report.get("surface", True) is not False
+
+
+def tracked_correspondences(state: ServiceState, job_id: str, source: int, target: int
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Correspondences of a surface-less job (nricp, cc): input point i of frame k goes
+    through its tracked point (correspondences.npz `track`) to where that point is in
+    frame l (reconstruction.npz `points`). Returns those (N_k, 3) positions (user units)
+    and the (N_k,) index of the nearest input point of frame l to each."""
+    from scipy.spatial import cKDTree
+
+    try:
+        with np.load(state.store.path(job_id, "assets/correspondences.npz")) as z:
+            offsets, track = z["offsets"], z["track"]
+        with np.load(state.store.path(job_id, "assets/reconstruction.npz")) as z:
+            tracked = np.asarray(z["points"][target])
+        with np.load(state.store.path(job_id, "assets/input.npz")) as z:
+            inputs = np.asarray(z[f"points_{target}"])
+    except (OSError, KeyError) as exc:
+        raise HTTPException(409, f"the job's tracked points are unreadable ({exc}); "
+                                 "restart it") from exc
+    points = tracked[track[int(offsets[source]):int(offsets[source + 1])]]
+    _, nearest = cKDTree(inputs).query(points)
+    return points, np.asarray(nearest, dtype=np.int64)
+
+
 def _asset_job(state: ServiceState, job_id: str, user: str) -> Job:
     with state.db.session() as s:
         job = _owned(state, s, job_id, user)
@@ -415,6 +451,10 @@ def get_asset(job_id: str, name: str, state: State, user: User) -> Response:
     job = _asset_job(state, job_id, user)
     path = state.store.path(job_id, f"assets/{name}")
     if not path.is_file():
+        if SURFACE_ASSET_RE.match(name) and not _has_surface(state, job):
+            have = ", ".join(state.list_assets(job_id))
+            raise HTTPException(404, f"method {job.method} produces no surface, so no "
+                                     f"{name}; its assets are {have}")
         if name.startswith("frames/"):
             raise HTTPException(404, f"no frame {name[7:-4]}: the job has frames "
                                      f"0..{job.n_frames - 1}")
@@ -438,12 +478,17 @@ def get_correspondences(
                                              "x, y, z, nearest")] = "json",
 ) -> Any:
     """For each input point i of frame k: the point of surface l at the same atlas
-    coordinates (patch, u, v), and the index of the input point of frame l nearest to it."""
+    coordinates (patch, u, v), and the index of the input point of frame l nearest to it.
+    Methods without a surface (nricp, cc): the position in frame l of the tracked point
+    that input point i belongs to."""
     job = _asset_job(state, job_id, user)
     for name, k in (("source", source), ("target", target)):
         if k >= job.n_frames:
             raise HTTPException(422, f"{name}={k}: the job has frames 0..{job.n_frames - 1}")
-    points, nearest = state.correspondences(job_id, source, target)
+    if _has_surface(state, job):
+        points, nearest = state.correspondences(job_id, source, target)
+    else:
+        points, nearest = tracked_correspondences(state, job_id, source, target)
     if format == "npy":
         buf = io.BytesIO()
         np.save(buf, np.column_stack([points.astype(np.float64), nearest.astype(np.float64)]))

@@ -127,6 +127,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     try:
         with np.load(Path(args.outdir) / "reconstruction.npz") as rec:
             points = rec["points"]
+            # the baselines (nricp, cc) track points but have no surface: no CD there
+            surface = "uv" in rec.files and "patch" in rec.files
         with np.load(args.ground_truth) as gt:
             vertices = gt["vertices"]
     except (OSError, KeyError, ValueError) as exc:
@@ -139,9 +141,12 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     centre, scale = normalisation(vertices[0])
     scores = evaluate_atlas((points - centre) / scale, (vertices - centre) / scale,
                             n_pairs=args.pairs, seed=args.seed)
+    if not surface:
+        scores.CD = None
     if args.json:
         print(json.dumps(scores.as_dict()))
     else:
+        cd = "-" if scores.CD is None else f"{scores.CD:.3f}"
         print(f"sL2 {scores.sL2:.2f}  rank {scores.rank:.2f}  AUC {scores.AUC:.2f}  "
-              f"CD {scores.CD:.3f}  ({scores.pairs} pairs)")
+              f"CD {cd}  ({scores.pairs} pairs)")
     return 0

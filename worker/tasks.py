@@ -239,8 +239,9 @@ class JobRunner:
             if self._stop_reason == "lost":
                 return "lost"
             self._set_stage("writing assets")
-            self.write_assets(outdir)
-            metrics = self.metrics(outdir) if job.has_ground_truth else {}
+            surface = has_surface(report)
+            self.write_assets(outdir, surface=surface)
+            metrics = self.metrics(outdir, surface=surface) if job.has_ground_truth else {}
             return self.finish(report, metrics)
         except Cancelled:
             self.flush()
@@ -284,26 +285,32 @@ class JobRunner:
             return "lost"
         return "failed"
 
-    def write_assets(self, outdir) -> None:
-        """GLBs (one per frame, one animated) and copies of the solver's files, atomically."""
-        from solver.gltf import animation_glb, frame_glb
-
+    def write_assets(self, outdir, *, surface: bool = True) -> None:
+        """GLBs (one per frame, one animated; only with a surface) and copies of the
+        solver's files, atomically."""
         store = self.ctx.store
-        with np.load(outdir / "surface.npz") as z:
-            grid, uv_axis, patch_ok = z["grid"], z["uv_axis"], z["patch_ok"]
-        for k in range(grid.shape[0]):
-            if self.ctx.shutdown.is_set():
-                raise LostJob(self.job_id)
-            store.write_bytes(self.job_id, f"assets/frames/{k}.glb",
-                              frame_glb(grid[k], uv_axis, patch_ok))
-        store.write_bytes(self.job_id, "assets/animation.glb",
-                          animation_glb(grid, uv_axis, patch_ok))
+        if surface:
+            from solver.gltf import animation_glb, frame_glb
+
+            with np.load(outdir / "surface.npz") as z:
+                grid, uv_axis, patch_ok = z["grid"], z["uv_axis"], z["patch_ok"]
+            for k in range(grid.shape[0]):
+                if self.ctx.shutdown.is_set():
+                    raise LostJob(self.job_id)
+                store.write_bytes(self.job_id, f"assets/frames/{k}.glb",
+                                  frame_glb(grid[k], uv_axis, patch_ok))
+            store.write_bytes(self.job_id, "assets/animation.glb",
+                              animation_glb(grid, uv_axis, patch_ok))
         for name in COPIED:
             if (outdir / name).is_file():
                 store.copy_in(self.job_id, f"assets/{name}", outdir / name)
 
-    def metrics(self, outdir) -> dict[str, float]:
-        """The EVALUATION.md metrics against the uploaded ground truth."""
+    def metrics(self, outdir, *, surface: bool = True) -> dict[str, float]:
+        """The EVALUATION.md metrics against the uploaded ground truth.
+
+        Without a surface (nricp, cc) the tracked points of reconstruction.npz are
+        scored the same way, but CD is left out: it is not defined there.
+        """
         from solver.evaluation import evaluate_atlas, normalisation
 
         with np.load(self.ctx.store.path(self.job_id, "input/ground_truth.npz")) as z:
@@ -312,18 +319,26 @@ class JobRunner:
             pred = z["points"].astype(np.float64)
         centre, scale = normalisation(gt[0])
         scores = evaluate_atlas((pred - centre) / scale, (gt - centre) / scale)
+        if not surface:
+            scores.CD = None
         return {k: float(v) for k, v in scores.as_dict().items() if v is not None}
 
     def finish(self, report: dict, metrics: dict[str, float]) -> str:
-        """Maps, metrics and the final state in one transaction."""
+        """Maps, metrics and the final state in one transaction.
+
+        Atlas maps (patch, uv) go to the database; the baselines' maps (`track`, no
+        atlas) stay in assets/correspondences.npz, which the API reads directly.
+        """
         with np.load(self.ctx.store.path(self.job_id, "run/correspondences.npz")) as z:
-            offsets, patch, uv = z["offsets"], z["patch"], z["uv"]
+            offsets = z["offsets"]
+            atlas = "patch" in z.files and "uv" in z.files
+            patch, uv = (z["patch"], z["uv"]) if atlas else (None, None)
         with self.ctx.db.session() as s:
             job = self._own(s)
             s.execute(delete(CorrespondenceMap).where(CorrespondenceMap.job_id == self.job_id))
             s.execute(delete(Metric).where(Metric.job_id == self.job_id))
             s.flush()
-            for k in range(len(offsets) - 1):
+            for k in range(len(offsets) - 1 if atlas else 0):
                 a, b = int(offsets[k]), int(offsets[k + 1])
                 q = np.round(np.clip(uv[a:b], 0.0, 1.0) * 65535.0).astype("<u2")
                 s.add(CorrespondenceMap(job_id=self.job_id, frame=k, n_points=b - a,
@@ -337,6 +352,11 @@ class JobRunner:
             if report.get("wall_s") is not None:
                 job.elapsed_s = max(job.elapsed_s, float(report["wall_s"]))
         return "succeeded"
+
+
+def has_surface(report: dict) -> bool:
+    """Whether the solver wrote surface.npz: false for the baselines (report "surface")."""
+    return bool(report.get("surface", True))
 
 
 @shared_task(name=RUN_JOB, bind=True, acks_late=True, reject_on_worker_lost=True,
