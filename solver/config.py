@@ -139,8 +139,12 @@ _PAPER: dict[str, Any] = {
 
 _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     "our": {},
-    "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
-    "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+    # The baselines as published: no metric consistency, no rigidity, no
+    # progressive sampling and no pre-alignment (the same network otherwise).
+    "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
+                 "align_frames": False},
+    "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
+            "align_frames": False},
     "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
     "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
            "code_size": 256, "decoder_widths": (256, 256, 128), "learning_rate": 1e-3,
