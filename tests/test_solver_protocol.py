@@ -165,3 +165,26 @@ def test_map_frame_follows_the_shared_uv(tmp_path) -> None:
     np.testing.assert_array_equal(nearest, [0, 0])
     with pytest.raises(IndexError):
         map_frame(maps, grid, inputs, 0, 2)
+
+
+@pytest.mark.shared_data
+def test_protocol_on_the_real_walking_cat(shared_data) -> None:
+    """The protocol's two reference points of EVALUATION.md on the real data:
+    a perfect atlas scores near the ceiling, independent samples near zero."""
+    import trimesh
+
+    with np.load(shared_data / "walking_cat.npz") as d:
+        vertices, faces = d["vertices"], d["faces"]
+    gt = normalise_vertices(vertices)
+    mesh = trimesh.Trimesh(gt[0], faces, process=False)
+    points, face_index = trimesh.sample.sample_surface(mesh, 3125, seed=0)
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[face_index], points)
+    perfect = np.einsum("tfkc,fk->tfc", gt[:, faces[face_index]], bary)
+    scores = evaluate_atlas(perfect, gt, n_pairs=100)
+    assert scores.AUC > 99.0 and scores.sL2 < 6.0 and scores.rank < 0.2
+    independent = np.stack([
+        trimesh.sample.sample_surface(trimesh.Trimesh(g, faces, process=False), 3125, seed=t)[0]
+        for t, g in enumerate(gt)
+    ])
+    scores = evaluate_atlas(independent, gt, n_pairs=100)
+    assert scores.AUC < 10.0 and scores.sL2 > 300
