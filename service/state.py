@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 from fastapi import Request
+from sqlalchemy import func, select
+from sqlalchemy.exc import SQLAlchemyError
 
 from service.auth import Authenticator
-from service.db import CorrespondenceMap, Database
+from service.db import CorrespondenceMap, Database, Job, JobStatus
 from service.queue import JobQueue
 from service.settings import Settings
 from service.store import ArtifactStore
@@ -108,7 +110,15 @@ class ServiceState:
 
     # ------------------------------------------------------------------ info
     def queue_length(self) -> int | None:
-        return self.queue.length()
+        """Jobs in status queued, counted in the database (the record of truth; the
+        broker's count misses messages a worker has taken and keeps those of jobs
+        canceled while queued). None when the database does not answer."""
+        try:
+            with self.db.session() as s:
+                return int(s.scalar(select(func.count()).select_from(Job)
+                                    .where(Job.status == JobStatus.queued)) or 0)
+        except SQLAlchemyError:
+            return None
 
     def worker_names(self) -> list[str]:
         if self.embedded_worker is not None:

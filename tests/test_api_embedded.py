@@ -6,7 +6,9 @@ from __future__ import annotations
 import io
 import json
 import subprocess
+import time
 import zipfile
+from datetime import datetime
 
 import httpx
 import numpy as np
@@ -180,6 +182,51 @@ def test_cancel_stops_a_running_job_and_restart_resumes_it(alice, tmp_path) -> N
     with pytest.raises(ApiError) as err:
         alice.cancel(job["id"])
     assert err.value.status == 409
+
+
+def test_info_counts_the_queued_jobs(server, alice) -> None:
+    """/info's queue_length is the number of jobs in status queued (the database), also
+    while the single worker is busy and has already taken the next message."""
+    busy = alice.submit_sample("sheet", params={**TINY, "iterations": 100000},
+                               sample_options={"n_frames": 3, "n_points": 300})
+    waiting: list[str] = []
+    try:
+        wait_for(lambda: alice.job(busy["id"])["status"] == "running", 60, "a running job")
+        waiting = [alice.submit_sample("sheet", params=TINY,
+                                       sample_options={"n_frames": 3, "n_points": 300})["id"]
+                   for _ in range(2)]
+        queued = alice.jobs(status="queued", limit=200)["total"]
+        assert queued >= 2
+        info = httpx.get(f"{server.url}/api/v1/info").json()
+        assert info["queue_length"] == queued, info
+        # a canceled queued job leaves its message in the broker: no longer counted
+        alice.cancel(waiting.pop())
+        info = httpx.get(f"{server.url}/api/v1/info").json()
+        assert info["queue_length"] == queued - 1, info
+    finally:
+        for job_id in waiting:
+            alice.cancel(job_id)
+        alice.cancel(busy["id"])
+        wait_for(lambda: alice.job(busy["id"])["status"] == "canceled", 20, "the cancel")
+    assert httpx.get(f"{server.url}/api/v1/info").json()["queue_length"] == 0
+
+
+def test_canceled_job_reports_how_long_it_ran(alice) -> None:
+    """Canceled before its first progress report (log_every > iterations done), the job
+    still says how long it ran: elapsed_s about finished_at - started_at, well above 0."""
+    job = alice.submit_sample("sheet", params={**TINY, "iterations": 100000,
+                                               "log_every": 100000},
+                              sample_options={"n_frames": 3, "n_points": 300})
+    wait_for(lambda: alice.job(job["id"])["status"] == "running", 60, "a running job")
+    time.sleep(2.0)
+    alice.cancel(job["id"])
+    done = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "canceled" and j,
+                    20, "the job to stop")
+    t = done["timings"]
+    wall = (datetime.fromisoformat(t["finished_at"])
+            - datetime.fromisoformat(t["started_at"])).total_seconds()
+    assert wall >= 2.0, t
+    assert 0.5 * wall <= t["elapsed_s"] <= wall + 1.0, t
 
 
 def _counts(server, alice) -> tuple[int, list[str], list[str]]:

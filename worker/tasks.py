@@ -94,6 +94,7 @@ class JobRunner:
         self._history: list[dict[str, Any]] = []
         self._pending: Any = None
         self._beat_stop = threading.Event()
+        self._clock: float | None = None  # time.monotonic() when this attempt began
 
     # ---------------------------------------------------------------- claiming
     def claim(self) -> Job | None:
@@ -120,7 +121,17 @@ class JobRunner:
             job.heartbeat_at = now()
             job.started_at = job.started_at or now()
             job.error = None
+            self._clock = time.monotonic()
             return job
+
+    def _ran_s(self) -> float:
+        """Seconds this attempt has run so far (0 before the claim)."""
+        return 0.0 if self._clock is None else time.monotonic() - self._clock
+
+    def _record_elapsed(self, job: Job) -> None:
+        """At the end of an attempt: elapsed_s is at least how long it ran (the solver's
+        last progress report can be far older, e.g. a cancel before its first log)."""
+        job.elapsed_s = max(float(job.elapsed_s or 0.0), self._ran_s())
 
     # ---------------------------------------------------------------- callbacks
     def _own(self, s) -> Job:
@@ -265,11 +276,13 @@ class JobRunner:
                 job = self._own(s)
                 job.status, job.stage, job.finished_at = JobStatus.canceled, "canceled", now()
                 job.eta_s = None
+                self._record_elapsed(job)
             return "canceled"
         if reason == "shutdown":  # back in the queue: the next worker resumes it
             with self.ctx.db.session() as s:
                 job = self._own(s)
                 job.status, job.stage, job.worker = JobStatus.queued, "interrupted", None
+                self._record_elapsed(job)
             if self.requeue is not None:
                 self.requeue()
         return reason
@@ -281,6 +294,7 @@ class JobRunner:
                 job.status, job.stage, job.finished_at = JobStatus.failed, "failed", now()
                 job.error = message[:4000]
                 job.eta_s = None
+                self._record_elapsed(job)
         except LostJob:
             return "lost"
         return "failed"
@@ -351,6 +365,7 @@ class JobRunner:
             job.device = str(report.get("device", "")) or None
             if report.get("wall_s") is not None:
                 job.elapsed_s = max(job.elapsed_s, float(report["wall_s"]))
+            self._record_elapsed(job)
         return "succeeded"
 
 
