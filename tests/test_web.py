@@ -291,9 +291,21 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
         assert any(h.endswith(f"/assets/{name}") for h in hrefs), f"no download link for {name}"
     glb = httpx.get(hrefs[[h.endswith("animation.glb") for h in hrefs].index(True)], timeout=30)
     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
-    # Metrics (the sample has ground truth).
-    if job["metrics"]:
-        assert page.locator("[data-testid=metrics] tr").count() >= len(job["metrics"])
+    # Metrics (the sample has ground truth), each with its meaning and unit
+    # (EVALUATION.md) as a short label and a tooltip.
+    assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}, job["metrics"]
+    assert page.locator("[data-testid=metrics] tr").count() >= len(job["metrics"])
+    explained = {"sL2": ("error × 10³", "normalised size"),
+                 "rank": ("% of vertices closer", "closer to the true correspondence"),
+                 "AUC": ("area under PCK, %", "PCK curve"),
+                 "CD": ("Chamfer distance × 10³", "Chamfer distance"),
+                 "pairs": ("frame pairs", "frame pairs")}
+    for name, (label, meaning) in explained.items():
+        if name not in job["metrics"]:
+            continue
+        th = page.locator(f"[data-testid=metrics] tr[data-metric={name}] th")
+        assert label in th.inner_text(), (name, th.inner_text())
+        assert meaning in (th.get_attribute("title") or ""), (name, th.get_attribute("title"))
 
 
 def test_jobs_list_shows_the_job(server: str, sample_job: dict, page) -> None:

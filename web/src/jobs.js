@@ -5,11 +5,11 @@ import { esc, formatDuration, progressOf, showMessage, statusBadge, TERMINAL } f
 
 /** Elapsed seconds of a job from whatever timing fields it has. */
 export function elapsedOf(job) {
-  if (Number.isFinite(job?.elapsed_s)) return job.elapsed_s;
+  if (Number.isFinite(job?.elapsed_s) && job.elapsed_s > 0) return job.elapsed_s;
   const t = job?.timings || {};
-  if (Number.isFinite(t.elapsed_s)) return t.elapsed_s;
+  if (Number.isFinite(t.elapsed_s) && t.elapsed_s > 0) return t.elapsed_s;
   const start = job?.started_at || t.started_at;
-  if (!start) return null;
+  if (!start) return Number.isFinite(t.elapsed_s) ? t.elapsed_s : null;
   const end = job?.finished_at || t.finished_at;
   return ((end ? Date.parse(end) : Date.now()) - Date.parse(start)) / 1000;
 }

@@ -11,7 +11,9 @@ window.tcsrApp = { messages: [], info: null, route: null };
 let cleanup = null;
 let infoPromise = null;
 
-function loadInfo() {
+/** /info, shown in the header; fresh=true asks again (the queue length changes). */
+function loadInfo(fresh = false) {
+  if (fresh) infoPromise = null;
   infoPromise ??= api("info").then((info) => {
     window.tcsrApp.info = info;
     const bits = [info.version && `tcsr ${info.version}`, info.device && `device ${typeof info.device === "string" ? info.device : info.device.name || info.device.type || ""}`,
@@ -32,6 +34,7 @@ async function route() {
   const root = document.getElementById("app");
   const hash = location.hash.replace(/^#/, "") || "/";
   window.tcsrApp.route = hash;
+  loadInfo(true); // the header's queue length is refreshed on every page change
   document.querySelectorAll("header nav a").forEach((a) => a.classList.toggle("active", a.getAttribute("href") === `#${hash}`));
   const m = /^\/jobs\/([^/]+)$/.exec(hash);
   if (m) cleanup = renderJob(root, decodeURIComponent(m[1]));
@@ -56,5 +59,5 @@ document.getElementById("token-button").addEventListener("click", () => {
 
 window.addEventListener("hashchange", route);
 window.addEventListener("unhandledrejection", (e) => showMessage(`Unexpected problem: ${e.reason?.message || e.reason}`));
-loadInfo();
+setInterval(() => { if (!document.hidden) loadInfo(true); }, 10_000); // keep the queue length current
 route();
