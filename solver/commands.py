@@ -62,12 +62,12 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     def progress(p: Progress) -> None:
         if bar is None:
             return
+        bar.set_description(p.stage, refresh=False)
         if p.stage == "optimising":
             bar.update(p.iteration - bar.n)
             shown = {k: f"{v:.2e}" for k, v in p.losses.items() if k != "total"}
             bar.set_postfix(shown, refresh=False)
-        else:
-            bar.set_description(p.stage)
+        bar.refresh()
 
     try:
         report = run_reconstruction(sequence.frames, config, args.output, progress=progress,
