@@ -61,14 +61,18 @@ def test_outputs_follow_the_contract(finished, sample) -> None:
     assert (out / "checkpoint.pt").exists()
 
 
-def test_results_are_in_user_coordinates(finished, sample) -> None:
-    out, _, _ = finished
-    with np.load(out / "reconstruction.npz") as rec:
+def test_results_are_in_user_coordinates(sample, tmp_path) -> None:
+    """Normalisation and pre-alignment are undone: a sequence far from the origin
+    and at another scale comes back where it was."""
+    moved = [f * 40.0 + np.array([300.0, -120.0, 55.0], dtype=np.float32) for f in sample.frames]
+    run_reconstruction(moved, make_config("our", iterations=30, **TINY), tmp_path)
+    with np.load(tmp_path / "reconstruction.npz") as rec:
         points = rec["points"]
-    centre, scale = normalisation(sample.frames[0])
-    # The atlas lies around the input, not around the origin of the normalised frame.
-    assert np.linalg.norm(points[0].mean(0) - sample.frames[0].mean(0)) < 0.3 * scale
-    assert np.linalg.norm(centre) > 0 or True
+    _, scale = normalisation(moved[0])
+    for k in (0, len(moved) - 1):
+        assert np.linalg.norm(points[k].mean(0) - moved[k].mean(0)) < 0.3 * scale
+        extent = (points[k].max(0) - points[k].min(0)).max()
+        assert 0.3 * scale < extent < 3 * scale
 
 
 def test_progress_rises_to_one(finished) -> None:
