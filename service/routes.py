@@ -147,6 +147,22 @@ def _existing(state: ServiceState, job_id: str, user: str) -> JobSummary | None:
         return summary(job)
 
 
+def _claim_job_id(
+    state: ServiceState, job_id: str | None, user: str
+) -> tuple[str, Response | None]:
+    """The id for a new job (the client's, if it chose one) and, when that job
+    already exists for this user (a retried submit), the 200 answer to give."""
+    try:
+        jid = ops.new_job_id(job_id)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    existing = _existing(state, jid, user)
+    if existing is None:
+        return jid, None
+    return jid, Response(existing.model_dump_json(), status_code=200,
+                         media_type="application/json")
+
+
 def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
              config: dict, name: str, source: str, gt: dict | None) -> Response:
     job = ops.create_job(state.db, state.store, state.queue, job_id=job_id, owner=user,
@@ -183,14 +199,9 @@ async def create_job(
     Answers 201 at once with the job's id, status and links; the optimisation
     runs on a worker. Rejected uploads leave no job and no file.
     """
-    try:
-        jid = ops.new_job_id(job_id)
-    except ValueError as exc:
-        raise HTTPException(422, str(exc)) from exc
-    existing = _existing(state, jid, user)
-    if existing is not None:
-        return Response(existing.model_dump_json(), status_code=200,
-                        media_type="application/json")
+    jid, known = _claim_job_id(state, job_id, user)
+    if known is not None:
+        return known
     try:
         extra = json.loads(params or "{}")
     except json.JSONDecodeError as exc:
@@ -234,14 +245,9 @@ def create_from_sample(body: FromSample, state: State, user: User) -> Response:
 
     The sample's ground truth comes with it, so the result carries metrics.
     """
-    try:
-        jid = ops.new_job_id(body.job_id)
-    except ValueError as exc:
-        raise HTTPException(422, str(exc)) from exc
-    existing = _existing(state, jid, user)
-    if existing is not None:
-        return Response(existing.model_dump_json(), status_code=200,
-                        media_type="application/json")
+    jid, known = _claim_job_id(state, body.job_id, user)
+    if known is not None:
+        return known
     if body.sample not in state.sample_names():
         raise HTTPException(404, f"no sample {body.sample!r}; choose one of "
                                  f"{', '.join(state.sample_names())}")
