@@ -12,7 +12,7 @@ import platform
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ import torch
 import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
-from solver.config import SolverConfig
+from solver.config import SolverConfig, effective_iterations
 from solver.correspondence import CorrespondenceMaps
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device
 from solver.reconstruction import Reconstruction
@@ -109,6 +109,11 @@ def run_reconstruction(
     dev = resolve_device(device or config.device)
     _seed_everything(config.seed)
     notes: list[str] = []
+    steps = effective_iterations(config, len(frames))
+    if steps != config.iterations:
+        notes.append(f"{steps} iterations instead of {config.iterations}: at least "
+                     f"{config.iterations_per_frame} per frame for {len(frames)} frames")
+        config = replace(config, iterations=steps)
     rng = np.random.default_rng(config.seed)
     kept = []
     for k, frame in enumerate(frames):

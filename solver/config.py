@@ -50,15 +50,18 @@ class SolverConfig:
     frame_offset_lr_scale: float = 1.0  # their learning rate relative to the rest
     align_frames: bool = True  # rigid pre-alignment to the middle frame (solver.align)
     place_patches: bool = True  # start from flat squares spread over the middle frame
+    dense_nearest: bool = True  # atlas->input Chamfer term against the whole cloud (k-d tree)
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     # Optimisation.
     iterations: int = 6000
+    iterations_per_frame: int = 0  # a floor: a run takes max(iterations, this x frames) steps
     learning_rate: float = 1e-3
     lr_drops: tuple[float, ...] = (0.8, 0.9)  # fractions of iterations; lr /= 10 at each
     pairs_per_step: int = 2
     points_per_frame: int = 1000  # input points drawn per frame per step
     atlas_points: int = 1000  # UV points sampled per frame per step (over all patches)
+    metric_points: int = 0  # of those, the ones whose Jacobian enters the metric terms (0: all)
     # Losses.
     alpha_mc: float = 0.1
     alpha_rigid: float = 0.1
@@ -114,6 +117,15 @@ _FAST: dict[str, Any] = {
     # The global rotation is taken out by the rigid pre-alignment, so L_rigid's
     # rotated copies (3-4x the cost of a step) are off; the paper preset keeps them.
     "alpha_rigid": 0.0,
+    # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
+    # 2k / 6k / 9k); 9,000 fit in the 10 minutes on 2 cores with the savings below.
+    "iterations": 9000,
+    # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
+    # AUC 67.3 at 6k steps, 77.9 at 15k).
+    "iterations_per_frame": 170,
+    # Jacobians (two extra passes through each patch MLP) on 10 UV points per
+    # patch of the 25: the metric terms are satisfied anyway, a step is 15% cheaper.
+    "metric_points": 100,
 }
 
 # The published settings (Bednarik et al., TPAMI; the supplementary's table).
@@ -133,6 +145,9 @@ _PAPER: dict[str, Any] = {
     "place_patches": False,
     "align_frames": False,
     "frame_offsets": False,
+    "dense_nearest": False,
+    "iterations_per_frame": 0,
+    "metric_points": 0,
     "code_gain": 1.0,
     "output_gain": 1.0,
 }
@@ -165,14 +180,18 @@ _HELP: dict[str, str] = {
     "frame_offset_lr_scale": "learning rate of the per-frame code offsets, relative",
     "align_frames": "rigidly pre-align every frame to the middle frame's pose (ICP chain)",
     "place_patches": "start from flat squares spread over the middle frame (data-dependent)",
+    "dense_nearest": "Chamfer's atlas-to-input term looks up the whole cloud, not the drawn sample",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",
     "iterations": "optimisation steps",
+    "iterations_per_frame": "a floor for long sequences: at least this many steps per frame "
+                            "(0: off)",
     "learning_rate": "Adam learning rate",
     "lr_drops": "fractions of the iterations where the learning rate is divided by 10",
     "pairs_per_step": "frame pairs per optimisation step",
     "points_per_frame": "input points drawn per frame per step",
     "atlas_points": "UV points sampled per frame per step, over all patches",
+    "metric_points": "of the atlas points, how many carry Jacobians for the metric terms (0: all)",
     "alpha_mc": "weight of the metric-consistency loss",
     "alpha_rigid": "weight of L_rigid",
     "alpha_dsr": "weight of the DSR distortion terms (method dsr)",
@@ -256,12 +275,17 @@ def _check(config: SolverConfig) -> None:
     need(config.code_gain >= 0, "code_gain", ">= 0")
     need(config.output_gain >= 0, "output_gain", ">= 0")
     need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")
+    need(0 <= config.iterations_per_frame <= 100_000, "iterations_per_frame",
+         "between 0 and 100,000")
     need(0 < config.learning_rate < 1, "learning_rate", "in (0, 1)")
     need(all(0 < f < 1 for f in config.lr_drops), "lr_drops", "fractions in (0, 1)")
     need(1 <= config.pairs_per_step <= 64, "pairs_per_step", "between 1 and 64")
     need(10 <= config.points_per_frame <= 100_000, "points_per_frame", "between 10 and 100,000")
     need(config.atlas_points >= config.n_patches, "atlas_points", "at least n_patches")
     need(config.atlas_points <= 100_000, "atlas_points", "at most 100,000")
+    metric_ok = config.n_patches <= config.metric_points <= config.atlas_points
+    need(config.metric_points == 0 or metric_ok, "metric_points",
+         "0 (all) or between n_patches and atlas_points")
     for name in ("alpha_mc", "alpha_rigid", "alpha_dsr"):
         need(getattr(config, name) >= 0, name, ">= 0")
     need(1 <= config.rigid_copies <= 64, "rigid_copies", "between 1 and 64")
@@ -305,12 +329,20 @@ def make_config(method: str = "our", preset: str = "fast", **overrides: Any) -> 
             raise ValueError(f"unknown parameter {name!r}")
         if value is not None or name == "target_area":
             values[name] = value
+    if overrides.get("iterations") is not None and overrides.get("iterations_per_frame") is None:
+        values["iterations_per_frame"] = 0  # an explicit step count is taken as it is
     coerced = {name: _coerce(name, value) for name, value in values.items()}
     config = SolverConfig(method=method, preset=preset, **coerced)
     if preset == "paper" and "code_size" not in overrides:
         config.encoder_widths = (*config.encoder_widths[:-1], config.code_size)
     _check(config)
     return config
+
+
+def effective_iterations(config: SolverConfig, n_frames: int) -> int:
+    """The steps a run on n_frames frames takes: max(iterations,
+    iterations_per_frame x n_frames), capped at 10,000,000."""
+    return min(max(config.iterations, config.iterations_per_frame * n_frames), 10_000_000)
 
 
 def parameter_schema() -> dict[str, dict[str, Any]]:

@@ -7,13 +7,18 @@ import torch
 
 
 def chamfer(
-    predicted: torch.Tensor, target: torch.Tensor
+    predicted: torch.Tensor,
+    target: torch.Tensor,
+    predicted_nearest: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Symmetric Chamfer distance with squared distances, per frame.
 
     Args:
         predicted: (B, M, 3) atlas samples.
         target: (B, N, 3) input points.
+        predicted_nearest: optional (B, M, 3), the input point nearest to each
+            p_m looked up in a denser cloud than target (solver.nearest); the
+            first term then uses it instead of target.
     Returns:
         loss (B,) = mean_m min_n |p_m - t_n|^2 + mean_n min_m |p_m - t_n|^2,
         and nearest (B, M) int64: index of the target point nearest to each p_m.
@@ -27,6 +32,11 @@ def chamfer(
         - 2.0 * torch.bmm(predicted, target.transpose(1, 2))
     ).clamp_min(0.0)
     to_target, nearest = sq.min(dim=2)
+    if predicted_nearest is not None:
+        if predicted_nearest.shape != predicted.shape:
+            raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
+                             f"got {tuple(predicted_nearest.shape)}")
+        to_target = (predicted - predicted_nearest.detach()).pow(2).sum(-1)
     to_predicted = sq.min(dim=1).values
     return to_target.mean(dim=1) + to_predicted.mean(dim=1), nearest
 

@@ -25,6 +25,7 @@ from solver.losses import (
     total_area,
 )
 from solver.model import AtlasModel, initial_patches
+from solver.nearest import FrameNeighbours
 from solver.rigid import random_rigid
 from solver.schedule import FrameSampler
 
@@ -98,6 +99,7 @@ class Trainer:
         )
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
+        self.neighbours = FrameNeighbours(frames, device) if config.dense_nearest else None
         self.sampler = FrameSampler(
             len(frames),
             delta=config.delta,
@@ -147,9 +149,20 @@ class Trainer:
         need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
         ids = torch.as_tensor(frame_ids, device=self.device)
         codes = self.model.codes(points, ids)
-        surface, jac = self.model.decoder(uv, codes, jacobian=need_metric)
+        metric_per_patch = per_patch
+        if cfg.metric_points:
+            metric_per_patch = min(max(cfg.metric_points // cfg.n_patches, 1), per_patch)
+        if need_metric and metric_per_patch < per_patch:
+            # The Jacobian costs two more passes per point: carry it on a subset only.
+            surface, _ = self.model.decoder(uv, codes)
+            _, jac = self.model.decoder(uv[:, :metric_per_patch], codes, jacobian=True)
+        else:
+            surface, jac = self.model.decoder(uv, codes, jacobian=need_metric)
         flat = surface.reshape(batch, -1, 3)
-        cd_per_frame, nearest = chamfer(flat, points)
+        dense = None
+        if self.neighbours is not None:
+            dense = self.neighbours.nearest(flat, frame_ids)
+        cd_per_frame, nearest = chamfer(flat, points, dense)
         loss_cd = cd_per_frame.mean()
         total = loss_cd
         losses = {"chamfer": loss_cd}
@@ -177,7 +190,10 @@ class Trainer:
                                            ids.repeat_interleave(copies))
             moved_surface, _ = self.model.decoder(uv, moved_codes)
             moved_surface = moved_surface.reshape(batch, copies, -1, 3)
-            anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
+            if dense is not None:
+                anchor = dense
+            else:
+                anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
             target = torch.einsum("bmj,bokj->bomk", anchor.detach(), rot) + trans
             loss_rigid = rigid_target_loss(moved_surface, target)
             total = total + cfg.alpha_rigid * loss_rigid

@@ -168,3 +168,39 @@ def test_scores_of_a_short_run_beat_no_correspondence(sample, finished) -> None:
     shuffled = np.stack([p[rng.permutation(len(p))] for p in points])
     random = evaluate_atlas((shuffled - centre) / scale, gt, n_pairs=40)
     assert trained.AUC > random.AUC + 10
+
+
+def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
+    """metric_points: the metric terms use the first UV points of each patch only,
+    with the same Jacobians as a full pass; Chamfer still sees every point."""
+    import torch
+
+    from solver.optimize import Trainer, normalise_frames
+
+    frames, _, _ = normalise_frames(sample.frames)
+    config = make_config("our", iterations=3, metric_points=8, **TINY)
+    trainer = Trainer(frames, config, torch.device("cpu"))
+    losses = trainer.step()
+    assert losses["metric"] >= 0 and np.isfinite(losses["chamfer"])
+    uv = torch.rand(config.n_patches, 50, 2)
+    codes = torch.randn(2, config.code_size)
+    _, full = trainer.model.decoder(uv, codes, jacobian=True)
+    _, part = trainer.model.decoder(uv[:, :2], codes, jacobian=True)
+    torch.testing.assert_close(part, full[:, :, :2])
+    with pytest.raises(ValueError, match="metric_points"):
+        make_config("our", metric_points=3, **TINY)
+
+
+def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> None:
+    from solver.config import effective_iterations
+
+    # The fast preset's floor applies unless a step count is given explicitly.
+    assert make_config("our").iterations_per_frame > 0
+    assert make_config("our", iterations=50).iterations_per_frame == 0
+    config = make_config("our", iterations=4, iterations_per_frame=3, **TINY)
+    assert effective_iterations(config, 6) == 18 and effective_iterations(config, 1) == 4
+    seen = []
+    report = run_reconstruction(sample.frames, config, tmp_path, progress=seen.append)
+    assert report["iterations"] == 18 == report["config"]["iterations"]
+    assert any("18 iterations instead of 4" in n for n in report["notes"])
+    assert {p.total for p in seen} == {18}

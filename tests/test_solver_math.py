@@ -18,6 +18,7 @@ from solver.losses import (
     total_area,
 )
 from solver.model import AtlasDecoder, AtlasModel, PointNetEncoder
+from solver.nearest import FrameNeighbours, _brute_force_nearest
 from solver.rigid import axis_angle_matrix, random_rigid
 
 torch.set_default_dtype(torch.float32)
@@ -104,6 +105,30 @@ def test_chamfer_matches_brute_force() -> None:
         np.testing.assert_array_equal(nearest[b].numpy(), d.argmin(1))
     same, _ = chamfer(torch.tensor(p), torch.tensor(p))
     assert same.abs().max() < 1e-12
+
+
+def test_chamfer_with_dense_nearest_points() -> None:
+    """The atlas->input term against a denser cloud: the looked-up nearest points
+    replace the sample's, and carry no gradient; the other term is unchanged."""
+    rng = np.random.default_rng(1)
+    dense = [rng.normal(size=(500, 3)).astype(np.float32) for _ in range(3)]
+    sample = torch.tensor(np.stack([d[:40] for d in dense]))
+    p = torch.tensor(rng.normal(size=(2, 30, 3)).astype(np.float32), requires_grad=True)
+    ids = np.array([2, 0])
+    looked_up = FrameNeighbours(dense, torch.device("cpu")).nearest(p, ids)
+    loss, _ = chamfer(p, sample[ids], looked_up)
+    for b, k in enumerate(ids):
+        d_dense = ((p[b].detach().numpy()[:, None] - dense[k][None]) ** 2).sum(-1)
+        d_sample = ((p[b].detach().numpy()[:, None] - dense[k][None, :40]) ** 2).sum(-1)
+        expected = d_dense.min(1).mean() + d_sample.min(0).mean()
+        assert loss[b].item() == pytest.approx(expected, rel=1e-5)
+    loss.sum().backward()
+    assert p.grad is not None and torch.isfinite(p.grad).all()
+    # The brute-force search (used off the CPU) agrees with the k-d tree.
+    idx = _brute_force_nearest(p[0].detach(), torch.tensor(dense[2]), chunk=7)
+    torch.testing.assert_close(torch.tensor(dense[2])[idx], looked_up[0])
+    with pytest.raises(ValueError, match="predicted_nearest"):
+        chamfer(p, sample[ids], looked_up[:, :5])
 
 
 def test_dsr_distortion_zero_for_a_similarity_and_positive_otherwise() -> None:

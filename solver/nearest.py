@@ -1,0 +1,58 @@
+"""Nearest input points of a frame's whole cloud, for the Chamfer term from the
+atlas to the input.
+
+Chamfer between a few hundred atlas samples and a few hundred input samples has
+a noise floor of the order of the sampling spacing squared: the atlas->input
+term then pulls atlas points towards whichever sparse samples happen to be
+drawn, not onto the surface. Looking the nearest point up in the frame's whole
+cloud (10,000 points) removes that noise at the cost of a k-d tree query per
+step; the input->atlas term still uses the drawn sample.
+
+scipy's cKDTree on the CPU; on other devices a chunked brute-force search in
+torch (cKDTree would need a device round trip per step).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+
+class FrameNeighbours:
+    """Nearest-point lookup in each frame's full input cloud.
+
+    Args:
+        frames: T arrays (N_k, 3), float32, normalised.
+        device: where the returned points live.
+    """
+
+    def __init__(self, frames: list[np.ndarray], device: torch.device) -> None:
+        self.device = device
+        self.clouds = [torch.from_numpy(np.ascontiguousarray(f)).to(device) for f in frames]
+        self.trees = [cKDTree(f) for f in frames] if device.type == "cpu" else None
+
+    def nearest(self, points: torch.Tensor, frame_ids: np.ndarray) -> torch.Tensor:
+        """(B, M, 3) points of frames frame_ids (B,) -> (B, M, 3) their nearest
+        input points (no gradient)."""
+        if points.ndim != 3 or points.shape[0] != len(frame_ids):
+            raise ValueError(f"points must be (B, M, 3) with B={len(frame_ids)}, "
+                             f"got {tuple(points.shape)}")
+        query = points.detach()
+        out = []
+        for b, k in enumerate(frame_ids):
+            cloud = self.clouds[int(k)]
+            if self.trees is not None:
+                _, idx = self.trees[int(k)].query(query[b].numpy())
+                out.append(cloud[torch.from_numpy(idx)])
+            else:
+                out.append(cloud[_brute_force_nearest(query[b], cloud)])
+        return torch.stack(out)
+
+
+def _brute_force_nearest(query: torch.Tensor, cloud: torch.Tensor, chunk: int = 4096
+                         ) -> torch.Tensor:
+    """(M, 3), (N, 3) -> (M,) index of the cloud point nearest to each query point."""
+    parts = [torch.cdist(query[i:i + chunk], cloud).argmin(dim=1)
+             for i in range(0, query.shape[0], chunk)]
+    return torch.cat(parts)
