@@ -24,6 +24,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from scipy.ndimage import distance_transform_edt
 
 from tests.conftest import ROOT, require
 
@@ -258,12 +259,13 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
     assert n_points == SAMPLE_POINTS
     page.uncheck("[data-testid=show-points]")
 
-    # Click a drawn surface pixel: a marker appears and follows the point.
-    ys, xs = np.nonzero(fg)
-    i = np.argmin((ys - ys.mean()) ** 2 + (xs - xs.mean()) ** 2)
+    # Click a drawn surface pixel: a marker appears and follows the point. The
+    # pixel deepest inside the drawn region, so thin patches are hit too.
+    depth = distance_transform_edt(fg)
+    y, x = np.unravel_index(np.argmax(depth), depth.shape)
     box = page.locator("[data-testid=viewer-canvas] canvas").bounding_box()
-    page.mouse.click(box["x"] + (xs[i] + 0.5) / 96 * box["width"],
-                     box["y"] + (ys[i] + 0.5) / 64 * box["height"])
+    page.mouse.click(box["x"] + (x + 0.5) / 96 * box["width"],
+                     box["y"] + (y + 0.5) / 64 * box["height"])
     page.wait_for_function("tcsrViewer.picked !== null", timeout=5000)
     p0 = np.array(page.evaluate("tcsrViewer.pickedPosition().toArray()"))
     slider.fill(str(SAMPLE_FRAMES - 1))
