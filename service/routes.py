@@ -163,8 +163,22 @@ def _claim_job_id(
                          media_type="application/json")
 
 
+def _check_iterations_for(state: ServiceState, config: dict, n_frames: int) -> None:
+    """422 when the steps this sequence gets (iterations_per_frame raises them for
+    long sequences) are above the server's limit."""
+    from solver.config import SolverConfig, effective_iterations
+
+    steps = effective_iterations(SolverConfig.from_dict(config), n_frames)
+    if steps > state.settings.max_iterations:
+        raise HTTPException(
+            422, f"parameter 'iterations_per_frame': {n_frames} frames x "
+                 f"{config['iterations_per_frame']} = {steps} iterations, above this server's "
+                 f"limit of {state.settings.max_iterations}; lower it or set 'iterations'")
+
+
 def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
              config: dict, name: str, source: str, gt: dict | None) -> Response:
+    _check_iterations_for(state, config, len(frames))
     job = ops.create_job(state.db, state.store, state.queue, job_id=job_id, owner=user,
                          frames=frames, config=config, name=name, source=source,
                          ground_truth=gt)

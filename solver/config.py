@@ -160,10 +160,11 @@ _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
                  "align_frames": False},
     "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
             "align_frames": False},
-    "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1},
+    "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
+              "iterations_per_frame": 0},
     "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
            "code_size": 256, "decoder_widths": (256, 256, 128), "learning_rate": 1e-3,
-           "iterations": 3000, "pairs_per_step": 4},
+           "iterations": 3000, "pairs_per_step": 4, "iterations_per_frame": 0},
 }
 
 _FIELDS = {f.name: f for f in dataclasses.fields(SolverConfig)}

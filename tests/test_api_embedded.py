@@ -31,6 +31,7 @@ from service.client import ApiError, Client
 
 pytestmark = pytest.mark.server
 MAX_UPLOAD = 3 * 1024 * 1024
+MAX_ITERATIONS = 200_000
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def server(tmp_path_factory):
     root = tmp_path_factory.mktemp("embedded")
     env = base_env(TCSR_AUTH="on", TCSR_TOKENS=",".join(f"{u}:{t}" for u, t in TOKENS.items()),
                    TCSR_MAX_UPLOAD_BYTES=str(MAX_UPLOAD), TCSR_PROGRESS_EVERY_S="0.2",
-                   TCSR_EVENTS_POLL_S="0.2")
+                   TCSR_EVENTS_POLL_S="0.2", TCSR_MAX_ITERATIONS=str(MAX_ITERATIONS))
     srv = Server(root / "data", env)
     srv.data_dir = root / "data"
     yield srv
@@ -260,6 +261,11 @@ BAD_UPLOADS = {
         {"files": ("big.npz", b"\0" * (MAX_UPLOAD + 3 * 1024 * 1024))}, {}, 413),
     "bad iterations": ({"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations": -5})},
                        422),
+    # 3 frames x 100,000 steps a frame is above the server's limit (the default
+    # 9,000 iterations are not).
+    "too many steps for its frames": (
+        {"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations_per_frame": 100_000})},
+        422),
     "unknown parameter": ({"files": ("seq.npz", GOOD)},
                           {"params": json.dumps({"no_such_knob": 1})}, 422),
     "params not json": ({"files": ("seq.npz", GOOD)}, {"params": "{iterations:"}, 422),
