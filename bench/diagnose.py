@@ -23,13 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import DATA, rotated
 from solver.evaluation import PCK_THRESHOLDS, draw_pairs, normalise_vertices
+from solver.evaluation import pck_auc as auc
 
 GROSS = float(np.sqrt(PCK_THRESHOLDS[-1]))  # errors above this count 0 at every threshold
-
-
-def auc(errors: np.ndarray) -> float:
-    """AUC x 100 of Euclidean errors (V,), as in solver.evaluation."""
-    return float((errors[None] ** 2 <= PCK_THRESHOLDS[:, None]).mean() * 100)
 
 
 def main() -> None:

@@ -40,6 +40,7 @@ from service.uploads import (
     load_ground_truth,
     save_uploads,
 )
+from solver.config import SolverConfig, effective_iterations, has_surface, make_config
 from solver.sequence import SequenceError
 
 PREFIX = "/api/v1"
@@ -109,10 +110,9 @@ def _owned(state: ServiceState, s, job_id: str, user: str) -> Job:
 
 # --------------------------------------------------------------------------- creating
 
-def _config(state: ServiceState, method: str, preset: str, params: dict[str, Any]) -> dict:
-    """Solver configuration as a dict (defaults from solver.config); 422 naming the key."""
-    from solver.config import make_config
-
+def _config(state: ServiceState, method: str, preset: str,
+            params: dict[str, Any]) -> SolverConfig:
+    """Solver configuration (defaults from solver.config); 422 naming the key."""
     params = {k: v for k, v in params.items() if v is not None}
     for forbidden in ("method", "preset"):
         if forbidden in params:
@@ -124,7 +124,7 @@ def _config(state: ServiceState, method: str, preset: str, params: dict[str, Any
     if config.iterations > state.settings.max_iterations:
         raise HTTPException(422, f"parameter 'iterations' is above this server's limit of "
                                  f"{state.settings.max_iterations}")
-    return config.to_dict()
+    return config
 
 
 def _check_quota(state: ServiceState, user: str) -> None:
@@ -163,24 +163,17 @@ def _claim_job_id(
                          media_type="application/json")
 
 
-def _check_iterations_for(state: ServiceState, config: dict, n_frames: int) -> None:
-    """422 when the steps this sequence gets (iterations_per_frame raises them for
-    long sequences) are above the server's limit."""
-    from solver.config import SolverConfig, effective_iterations
-
-    steps = effective_iterations(SolverConfig.from_dict(config), n_frames)
+def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
+             config: SolverConfig, name: str, source: str, gt: dict | None) -> Response:
+    # iterations_per_frame raises the steps of long sequences: the limit holds for those too
+    steps = effective_iterations(config, len(frames))
     if steps > state.settings.max_iterations:
         raise HTTPException(
-            422, f"parameter 'iterations_per_frame': {n_frames} frames x "
-                 f"{config['iterations_per_frame']} = {steps} iterations, above this server's "
+            422, f"parameter 'iterations_per_frame': {len(frames)} frames x "
+                 f"{config.iterations_per_frame} = {steps} iterations, above this server's "
                  f"limit of {state.settings.max_iterations}; lower it or set 'iterations'")
-
-
-def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
-             config: dict, name: str, source: str, gt: dict | None) -> Response:
-    _check_iterations_for(state, config, len(frames))
     job = ops.create_job(state.db, state.store, state.queue, job_id=job_id, owner=user,
-                         frames=frames, config=config, name=name, source=source,
+                         frames=frames, config=config.to_dict(), name=name, source=source,
                          ground_truth=gt)
     body = summary(job).model_dump_json()
     return Response(body, status_code=201, media_type="application/json",
@@ -409,16 +402,6 @@ def delete_job(job_id: str, state: State, user: User) -> Response:
 SURFACE_ASSET_RE = re.compile(r"^(animation\.glb|surface\.npz|frames/\d{1,5}\.glb)$")
 
 
-def _has_surface(state: ServiceState, job: Job) -> bool:
-    """False when the job's method wrote no surface (report.json "surface": false,
-    the baselines nricp and cc)."""
-    try:
-        report = json.loads(state.store.path(job.id, "assets/report.json").read_text())
-    except (OSError, ValueError):
-        return True
-    return report.get("surface", True) is not False
-
-
 def tracked_correspondences(state: ServiceState, job_id: str, source: int, target: int
                             ) -> tuple[np.ndarray, np.ndarray]:
     """Correspondences of a surface-less job (nricp, cc): input point i of frame k goes
@@ -471,7 +454,7 @@ def get_asset(job_id: str, name: str, state: State, user: User) -> Response:
     job = _asset_job(state, job_id, user)
     path = state.store.path(job_id, f"assets/{name}")
     if not path.is_file():
-        if SURFACE_ASSET_RE.match(name) and not _has_surface(state, job):
+        if SURFACE_ASSET_RE.match(name) and not has_surface(job.method):
             have = ", ".join(state.list_assets(job_id))
             raise HTTPException(404, f"method {job.method} produces no surface, so no "
                                      f"{name}; its assets are {have}")
@@ -505,7 +488,7 @@ def get_correspondences(
     for name, k in (("source", source), ("target", target)):
         if k >= job.n_frames:
             raise HTTPException(422, f"{name}={k}: the job has frames 0..{job.n_frames - 1}")
-    if _has_surface(state, job):
+    if has_surface(job.method):
         points, nearest = state.correspondences(job_id, source, target)
     else:
         points, nearest = tracked_correspondences(state, job_id, source, target)

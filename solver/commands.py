@@ -142,9 +142,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         return 2
     centre, scale = normalisation(vertices[0])
     scores = evaluate_atlas((points - centre) / scale, (vertices - centre) / scale,
-                            n_pairs=args.pairs, seed=args.seed)
-    if not surface:
-        scores.CD = None
+                            n_pairs=args.pairs, seed=args.seed, surface=surface)
     if args.json:
         print(json.dumps(scores.as_dict()))
     else:

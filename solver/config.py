@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 METHODS = ("our", "atlasnet", "dsr", "nricp", "cc")
+SURFACE_METHODS = ("our", "atlasnet", "dsr")  # the atlas methods; nricp and cc track points
 PRESETS = ("fast", "paper")
 PAIR_SAMPLING = ("adjacent", "random")
 DEVICES = ("auto", "cpu", "cuda")
@@ -338,6 +339,12 @@ def make_config(method: str = "our", preset: str = "fast", **overrides: Any) -> 
         config.encoder_widths = (*config.encoder_widths[:-1], config.code_size)
     _check(config)
     return config
+
+
+def has_surface(method: str) -> bool:
+    """Whether a method's outputs include a surface (an atlas: surface.npz, GLBs,
+    (patch, u, v) maps); nricp and cc track input points instead."""
+    return method in SURFACE_METHODS
 
 
 def effective_iterations(config: SolverConfig, n_frames: int) -> int:

@@ -77,13 +77,16 @@ def pair_errors(
     return error, rank
 
 
+def pck_auc(errors: np.ndarray) -> float:
+    """AUC x 100 of Euclidean errors (V,): the mean over PCK_THRESHOLDS of the
+    share of squared errors at or below the threshold."""
+    pck = (np.asarray(errors)[None, :] ** 2 <= PCK_THRESHOLDS[:, None]).mean(axis=1)
+    return float(pck.mean() * 100)
+
+
 def _summarise(errors: list[np.ndarray], ranks: list[np.ndarray]) -> tuple[float, float, float]:
     err = np.concatenate(errors)
-    sq = err**2
-    pck = (sq[None, :] <= PCK_THRESHOLDS[:, None]).mean(axis=1)
-    return float(err.mean() * 1e3), float(np.concatenate(ranks).mean() * 100), float(
-        pck.mean() * 100
-    )
+    return float(err.mean() * 1e3), float(np.concatenate(ranks).mean() * 100), pck_auc(err)
 
 
 def chamfer_to_vertices(predicted: np.ndarray, gt: np.ndarray) -> float:
@@ -94,7 +97,8 @@ def chamfer_to_vertices(predicted: np.ndarray, gt: np.ndarray) -> float:
 
 
 def evaluate_atlas(
-    predicted: np.ndarray, gt_vertices: np.ndarray, n_pairs: int = 500, seed: int = 0
+    predicted: np.ndarray, gt_vertices: np.ndarray, n_pairs: int = 500, seed: int = 0,
+    surface: bool = True,
 ) -> Scores:
     """Score a reconstruction sampled at the same atlas points in every frame.
 
@@ -102,6 +106,8 @@ def evaluate_atlas(
         predicted: (T, M, 3) predicted points, row m the same atlas point in
             every frame, in the normalised coordinates of gt_vertices.
         gt_vertices: (T, V, 3) ground truth, normalised (`normalise_vertices`).
+        surface: False for tracked points without a surface (nricp, cc): CD is
+            not defined there and is None.
     """
     predicted = np.asarray(predicted, dtype=np.float64)
     gt_vertices = np.asarray(gt_vertices, dtype=np.float64)
@@ -122,8 +128,11 @@ def evaluate_atlas(
         errors.append(error)
         ranks.append(rank)
     s_l2, rank, auc = _summarise(errors, ranks)
-    cd = np.mean([chamfer_to_vertices(p, g) for p, g in zip(predicted, gt_vertices, strict=True)])
-    return Scores(sL2=s_l2, rank=rank, AUC=auc, CD=float(cd * 1e3), pairs=n_pairs)
+    cd = None
+    if surface:
+        cd = 1e3 * float(np.mean([chamfer_to_vertices(p, g)
+                                  for p, g in zip(predicted, gt_vertices, strict=True)]))
+    return Scores(sL2=s_l2, rank=rank, AUC=auc, CD=cd, pairs=n_pairs)
 
 
 def evaluate_matches(

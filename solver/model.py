@@ -95,7 +95,8 @@ class AtlasDecoder(nn.Module):
         self.uv_skip.copy_(axes)
 
     def forward(
-        self, uv: torch.Tensor, codes: torch.Tensor, jacobian: bool = False
+        self, uv: torch.Tensor, codes: torch.Tensor, jacobian: bool = False,
+        jacobian_points: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Map UV points to 3D.
 
@@ -103,8 +104,10 @@ class AtlasDecoder(nn.Module):
             uv: (P, n, 2) shared by all frames, or (B, P, n, 2), in [0, 1]^2.
             codes: (B, C).
             jacobian: also return J.
+            jacobian_points: carry J for the first k <= n UV points of each patch
+                only (the two extra passes are then paid on k points); None: all.
         Returns:
-            points (B, P, n, 3) and J (B, P, n, 3, 2) (columns d/du, d/dv) or None.
+            points (B, P, n, 3) and J (B, P, k, 3, 2) (columns d/du, d/dv) or None.
         """
         batch, n_p = codes.shape[0], self.n_patches
         if uv.ndim == 4:
@@ -118,26 +121,29 @@ class AtlasDecoder(nn.Module):
             raise ValueError(f"uv must be (P, n, 2) or (B, P, n, 2) with P={n_p}, got "
                              f"{tuple(uv.shape)}")
         n = uv_p.shape[2]
+        k = n if jacobian_points is None else max(1, min(jacobian_points, n))
         first = self.uv_weight.shape[2]
         # Work in the layout (P, rows, H), rows = B * n: one batched matmul per layer.
         bias = self.code_to_bias(codes).view(batch, n_p, 1, first).transpose(0, 1)
         z = (torch.matmul(uv_p, self.uv_weight.unsqueeze(1)) + bias).reshape(n_p, batch * n, first)
-        tangent = None  # d z / d(u, v): (P, 2, rows, H)
+        tangent = None  # d z / d(u, v) at the first k points: (P, 2, B * k, H)
         if jacobian:
-            tangent = self.uv_weight.unsqueeze(2).expand(n_p, 2, batch * n, first)
+            tangent = self.uv_weight.unsqueeze(2).expand(n_p, 2, batch * k, first)
         for weight, bias_k in zip(self.weights, self.biases, strict=True):
             if tangent is not None:
-                tangent = tangent * torch.sigmoid(z).unsqueeze(1)  # softplus' = sigmoid
+                z_k = z if k == n else z.view(n_p, batch, n, -1)[:, :, :k].reshape(
+                    n_p, batch * k, -1)
+                tangent = tangent * torch.sigmoid(z_k).unsqueeze(1)  # softplus' = sigmoid
                 d_in = tangent.shape[-1]
-                tangent = torch.bmm(tangent.reshape(n_p, 2 * batch * n, d_in), weight)
-                tangent = tangent.view(n_p, 2, batch * n, -1)
+                tangent = torch.bmm(tangent.reshape(n_p, 2 * batch * k, d_in), weight)
+                tangent = tangent.view(n_p, 2, batch * k, -1)
             z = torch.baddbmm(bias_k, F.softplus(z), weight)
         skip = torch.matmul(uv_p - 0.5, self.uv_skip.unsqueeze(1)) + self.centre.unsqueeze(1)
         points = (z.view(n_p, batch, n, 3) + skip).transpose(0, 1)  # (B, P, n, 3)
         if tangent is None:
             return points, None
         tangent = tangent + self.uv_skip.unsqueeze(2)  # (P, 2, rows, 3)
-        jac = tangent.view(n_p, 2, batch, n, 3).permute(2, 0, 3, 4, 1)  # (B, P, n, 3, 2)
+        jac = tangent.view(n_p, 2, batch, k, 3).permute(2, 0, 3, 4, 1)  # (B, P, k, 3, 2)
         return points, jac
 
 

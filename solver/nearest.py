@@ -23,14 +23,14 @@ class FrameNeighbours:
     """Nearest-point lookup in each frame's full input cloud.
 
     Args:
-        frames: T arrays (N_k, 3), float32, normalised.
-        device: where the returned points live.
+        clouds: T tensors (N_k, 3), normalised, all on one device (the returned
+            points live there too).
     """
 
-    def __init__(self, frames: list[np.ndarray], device: torch.device) -> None:
-        self.device = device
-        self.clouds = [torch.from_numpy(np.ascontiguousarray(f)).to(device) for f in frames]
-        self.trees = [cKDTree(f) for f in frames] if device.type == "cpu" else None
+    def __init__(self, clouds: list[torch.Tensor]) -> None:
+        self.clouds = clouds
+        on_cpu = all(c.device.type == "cpu" for c in clouds)
+        self.trees = [cKDTree(c.numpy()) for c in clouds] if on_cpu else None
 
     def nearest(self, points: torch.Tensor, frame_ids: np.ndarray) -> torch.Tensor:
         """(B, M, 3) points of frames frame_ids (B,) -> (B, M, 3) their nearest

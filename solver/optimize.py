@@ -99,7 +99,7 @@ class Trainer:
         )
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
-        self.neighbours = FrameNeighbours(frames, device) if config.dense_nearest else None
+        self.neighbours = FrameNeighbours(self.frames) if config.dense_nearest else None
         self.sampler = FrameSampler(
             len(frames),
             delta=config.delta,
@@ -149,15 +149,12 @@ class Trainer:
         need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
         ids = torch.as_tensor(frame_ids, device=self.device)
         codes = self.model.codes(points, ids)
-        metric_per_patch = per_patch
-        if cfg.metric_points:
-            metric_per_patch = min(max(cfg.metric_points // cfg.n_patches, 1), per_patch)
-        if need_metric and metric_per_patch < per_patch:
-            # The Jacobian costs two more passes per point: carry it on a subset only.
-            surface, _ = self.model.decoder(uv, codes)
-            _, jac = self.model.decoder(uv[:, :metric_per_patch], codes, jacobian=True)
-        else:
-            surface, jac = self.model.decoder(uv, codes, jacobian=need_metric)
+        # The Jacobian costs two more passes per point: metric_points carries it on
+        # the first UV points of each patch only.
+        metric_per_patch = max(cfg.metric_points // cfg.n_patches, 1) if cfg.metric_points \
+            else None
+        surface, jac = self.model.decoder(uv, codes, jacobian=need_metric,
+                                          jacobian_points=metric_per_patch)
         flat = surface.reshape(batch, -1, 3)
         dense = None
         if self.neighbours is not None:

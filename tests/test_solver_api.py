@@ -172,7 +172,7 @@ def test_scores_of_a_short_run_beat_no_correspondence(sample, finished) -> None:
 
 def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
     """metric_points: the metric terms use the first UV points of each patch only,
-    with the same Jacobians as a full pass; Chamfer still sees every point."""
+    with the same Jacobians as a full pass and the same values for every point."""
     import torch
 
     from solver.optimize import Trainer, normalise_frames
@@ -184,9 +184,11 @@ def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
     assert losses["metric"] >= 0 and np.isfinite(losses["chamfer"])
     uv = torch.rand(config.n_patches, 50, 2)
     codes = torch.randn(2, config.code_size)
-    _, full = trainer.model.decoder(uv, codes, jacobian=True)
-    _, part = trainer.model.decoder(uv[:, :2], codes, jacobian=True)
+    points, full = trainer.model.decoder(uv, codes, jacobian=True)
+    same_points, part = trainer.model.decoder(uv, codes, jacobian=True, jacobian_points=2)
+    assert part.shape == (2, config.n_patches, 2, 3, 2)
     torch.testing.assert_close(part, full[:, :, :2])
+    torch.testing.assert_close(same_points, points)
     with pytest.raises(ValueError, match="metric_points"):
         make_config("our", metric_points=3, **TINY)
 

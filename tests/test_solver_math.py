@@ -115,7 +115,7 @@ def test_chamfer_with_dense_nearest_points() -> None:
     sample = torch.tensor(np.stack([d[:40] for d in dense]))
     p = torch.tensor(rng.normal(size=(2, 30, 3)).astype(np.float32), requires_grad=True)
     ids = np.array([2, 0])
-    looked_up = FrameNeighbours(dense, torch.device("cpu")).nearest(p, ids)
+    looked_up = FrameNeighbours([torch.tensor(d) for d in dense]).nearest(p, ids)
     loss, _ = chamfer(p, sample[ids], looked_up)
     for b, k in enumerate(ids):
         d_dense = ((p[b].detach().numpy()[:, None] - dense[k][None]) ** 2).sum(-1)

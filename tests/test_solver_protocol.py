@@ -95,6 +95,9 @@ def test_perfect_atlas_scores_perfectly() -> None:
     assert scores.rank == pytest.approx(0.0)
     assert scores.AUC == pytest.approx(100.0)
     assert scores.CD == pytest.approx(0.0, abs=1e-9)
+    # tracked points without a surface: the same scores, no CD
+    tracked = evaluate_atlas(gt, gt, n_pairs=50, surface=False)
+    assert tracked.CD is None and tracked.AUC == scores.AUC
 
 
 def test_scrambled_atlas_scores_badly() -> None:

@@ -235,7 +235,7 @@ class JobRunner:
 
     def _run(self, job: Job) -> str:
         from solver.api import Cancelled, run_reconstruction
-        from solver.config import SolverConfig
+        from solver.config import SolverConfig, has_surface
 
         store = self.ctx.store
         outdir = store.path(self.job_id, "run")
@@ -250,7 +250,7 @@ class JobRunner:
             if self._stop_reason == "lost":
                 return "lost"
             self._set_stage("writing assets")
-            surface = has_surface(report)
+            surface = has_surface(config.method)
             self.write_assets(outdir, surface=surface)
             metrics = self.metrics(outdir, surface=surface) if job.has_ground_truth else {}
             return self.finish(report, metrics)
@@ -332,9 +332,7 @@ class JobRunner:
         with np.load(outdir / "reconstruction.npz") as z:
             pred = z["points"].astype(np.float64)
         centre, scale = normalisation(gt[0])
-        scores = evaluate_atlas((pred - centre) / scale, (gt - centre) / scale)
-        if not surface:
-            scores.CD = None
+        scores = evaluate_atlas((pred - centre) / scale, (gt - centre) / scale, surface=surface)
         return {k: float(v) for k, v in scores.as_dict().items() if v is not None}
 
     def finish(self, report: dict, metrics: dict[str, float]) -> str:
@@ -367,11 +365,6 @@ class JobRunner:
                 job.elapsed_s = max(job.elapsed_s, float(report["wall_s"]))
             self._record_elapsed(job)
         return "succeeded"
-
-
-def has_surface(report: dict) -> bool:
-    """Whether the solver wrote surface.npz: false for the baselines (report "surface")."""
-    return bool(report.get("surface", True))
 
 
 @shared_task(name=RUN_JOB, bind=True, acks_late=True, reject_on_worker_lost=True,
