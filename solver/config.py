@@ -121,14 +121,6 @@ _FAST: dict[str, Any] = {
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k); 9,000 fit in the 10 minutes on 2 cores with the savings below.
     "iterations": 9000,
-    # The window widens from 5% to 40% of the steps (the paper: 15% to 75%) and the
-    # learning rate drops at 90% and 95% (paper: 80%, 90%): the whole sequence then
-    # trains together at the full rate for half the run, which is what makes far
-    # frames agree (walking_cat at 3,000 steps: AUC 91.4 -> 92.9). Widening faster
-    # than ~35 steps per added frame loses (86.6 with 5 -> 25%).
-    "progressive_start": 0.05,
-    "progressive_end": 0.4,
-    "lr_drops": (0.9, 0.95),
     # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
     # AUC 67.3 at 6k steps, 77.9 at 15k).
     "iterations_per_frame": 170,
