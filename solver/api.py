@@ -23,7 +23,7 @@ from solver.align import align_sequence
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations
 from solver.correspondence import CorrespondenceMaps
-from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device
+from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.reconstruction import Reconstruction
 from solver.sequence import validate_frames
 
@@ -109,6 +109,10 @@ def run_reconstruction(
     dev = resolve_device(device or config.device)
     _seed_everything(config.seed)
     notes: list[str] = []
+    precision = resolve_precision(config.precision, dev)
+    if precision != config.precision:
+        notes.append(f"precision {config.precision}: {precision} on this {dev.type}")
+        config = replace(config, precision=precision)
     steps = effective_iterations(config, len(frames))
     if steps != config.iterations:
         notes.append(f"{steps} iterations instead of {config.iterations}: at least "

@@ -29,6 +29,7 @@ METHODS = ("our", "atlasnet", "dsr", "nricp", "cc")
 SURFACE_METHODS = ("our", "atlasnet", "dsr")  # the atlas methods; nricp and cc track points
 PRESETS = ("fast", "paper")
 PAIR_SAMPLING = ("adjacent", "random")
+PRECISIONS = ("auto", "float32", "bfloat16")
 DEVICES = ("auto", "cpu", "cuda")
 NRICP_STRATEGIES = ("direct", "propagate-nn", "propagate-hungarian", "propagate-deform")
 
@@ -58,6 +59,7 @@ class SolverConfig:
     iterations: int = 6000
     iterations_per_frame: int = 0  # a floor: a run takes max(iterations, this x frames) steps
     learning_rate: float = 1e-3
+    precision: str = "float32"  # bfloat16: the networks' matrix products (losses in float32)
     lr_drops: tuple[float, ...] = (0.8, 0.9)  # fractions of iterations; lr /= 10 at each
     pairs_per_step: int = 2
     points_per_frame: int = 1000  # input points drawn per frame per step
@@ -121,6 +123,10 @@ _FAST: dict[str, Any] = {
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k); 9,000 fit in the 10 minutes on 2 cores with the savings below.
     "iterations": 9000,
+    # The learning rate falls late (paper: at 80% and 90%): the whole sequence
+    # then trains together at the full rate for longer (walking_cat AUC 94.31 ->
+    # 94.54, rotated 94.60 -> 95.03, ama_crane 90.25 -> 92.39).
+    "lr_drops": (0.9, 0.95),
     # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
     # AUC 67.3 at 6k steps, 77.9 at 15k).
     "iterations_per_frame": 170,
@@ -189,6 +195,8 @@ _HELP: dict[str, str] = {
     "iterations_per_frame": "a floor for long sequences: at least this many steps per frame "
                             "(0: off)",
     "learning_rate": "Adam learning rate",
+    "precision": "float32, bfloat16 for the networks' matrix products (losses stay float32), "
+                 "or auto: bfloat16 on CPUs with bfloat16 instructions (AMX, AVX512-BF16)",
     "lr_drops": "fractions of the iterations where the learning rate is divided by 10",
     "pairs_per_step": "frame pairs per optimisation step",
     "points_per_frame": "input points drawn per frame per step",
@@ -267,6 +275,7 @@ def _check(config: SolverConfig) -> None:
     need(config.preset in PRESETS, "preset", f"one of {PRESETS}")
     need(config.device in DEVICES, "device", f"one of {DEVICES}")
     need(config.pair_sampling in PAIR_SAMPLING, "pair_sampling", f"one of {PAIR_SAMPLING}")
+    need(config.precision in PRECISIONS, "precision", f"one of {PRECISIONS}")
     need(1 <= config.n_patches <= 64, "n_patches", "between 1 and 64")
     need(1 <= config.code_size <= 4096, "code_size", "between 1 and 4096")
     need(len(config.encoder_widths) >= 1, "encoder_widths", "a non-empty list")

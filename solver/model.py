@@ -138,11 +138,16 @@ class AtlasDecoder(nn.Module):
                 tangent = torch.bmm(tangent.reshape(n_p, 2 * batch * k, d_in), weight)
                 tangent = tangent.view(n_p, 2, batch * k, -1)
             z = torch.baddbmm(bias_k, F.softplus(z), weight)
-        skip = torch.matmul(uv_p - 0.5, self.uv_skip.unsqueeze(1)) + self.centre.unsqueeze(1)
-        points = (z.view(n_p, batch, n, 3) + skip).transpose(0, 1)  # (B, P, n, 3)
+        # The affine skip and the sums in float32 even under a bfloat16 autocast
+        # (`Trainer`): coordinates rounded to bfloat16 would be ~1e-3 off.
+        with torch.autocast(uv.device.type, enabled=False):
+            dtype = self.centre.dtype
+            skip = torch.matmul(uv_p.to(dtype) - 0.5, self.uv_skip.unsqueeze(1)) \
+                + self.centre.unsqueeze(1)
+            points = (z.to(dtype).view(n_p, batch, n, 3) + skip).transpose(0, 1)  # (B, P, n, 3)
         if tangent is None:
             return points, None
-        tangent = tangent + self.uv_skip.unsqueeze(2)  # (P, 2, rows, 3)
+        tangent = tangent.to(self.uv_skip.dtype) + self.uv_skip.unsqueeze(2)  # (P, 2, rows, 3)
         jac = tangent.view(n_p, 2, batch, k, 3).permute(2, 0, 3, 4, 1)  # (B, P, k, 3, 2)
         return points, jac
 

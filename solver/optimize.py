@@ -52,6 +52,19 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def resolve_precision(name: str, device: torch.device) -> str:
+    """'auto' -> 'bfloat16' on a CPU with bfloat16 matrix instructions (AMX or
+    AVX512-BF16: there the networks' products are ~20% faster), else 'float32'.
+    GPUs get float32 under 'auto' (not measured there)."""
+    if name != "auto":
+        return name
+    if device.type != "cpu":
+        return "float32"
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu, private
+    fast = any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
+    return "bfloat16" if fast else "float32"
+
+
 def normalise_frames(
     frames: list[np.ndarray],
 ) -> tuple[list[np.ndarray], np.ndarray, float]:
@@ -82,6 +95,7 @@ class Trainer:
     def __init__(self, frames: list[np.ndarray], config: SolverConfig, device: torch.device):
         self.config = config
         self.device = device
+        self.precision = resolve_precision(config.precision, device)
         torch.manual_seed(config.seed)
         self.model = build_model(config, len(frames))
         self.model.decoder.reset_parameters(config.code_gain, config.output_gain)
@@ -114,6 +128,12 @@ class Trainer:
         self.state = TrainingState()
 
     # -- one step -----------------------------------------------------------
+    def low_precision(self) -> torch.autocast:
+        """The encoder's and decoder's matrix products in bfloat16 when
+        config.precision says so (the losses stay in float32); else a no-op."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16,
+                              enabled=self.precision == "bfloat16")
+
     def learning_rate(self, iteration: int) -> float:
         drops = sum(iteration >= f * self.config.iterations for f in self.config.lr_drops)
         return self.config.learning_rate * 0.1**drops
@@ -148,13 +168,14 @@ class Trainer:
         use_rigid = cfg.alpha_rigid > 0 and cfg.rigid_copies > 1
         need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
         ids = torch.as_tensor(frame_ids, device=self.device)
-        codes = self.model.codes(points, ids)
         # The Jacobian costs two more passes per point: metric_points carries it on
         # the first UV points of each patch only.
         metric_per_patch = max(cfg.metric_points // cfg.n_patches, 1) if cfg.metric_points \
             else None
-        surface, jac = self.model.decoder(uv, codes, jacobian=need_metric,
-                                          jacobian_points=metric_per_patch)
+        with self.low_precision():
+            codes = self.model.codes(points, ids)
+            surface, jac = self.model.decoder(uv, codes, jacobian=need_metric,
+                                              jacobian_points=metric_per_patch)
         flat = surface.reshape(batch, -1, 3)
         dense = None
         if self.neighbours is not None:
@@ -183,9 +204,10 @@ class Trainer:
             rot = rot.view(batch, copies, 3, 3)
             trans = trans.view(batch, copies, 1, 3)
             moved = torch.einsum("bnj,bokj->bonk", points, rot) + trans  # (B, O, N, 3)
-            moved_codes = self.model.codes(moved.reshape(batch * copies, -1, 3),
-                                           ids.repeat_interleave(copies))
-            moved_surface, _ = self.model.decoder(uv, moved_codes)
+            with self.low_precision():
+                moved_codes = self.model.codes(moved.reshape(batch * copies, -1, 3),
+                                               ids.repeat_interleave(copies))
+                moved_surface, _ = self.model.decoder(uv, moved_codes)
             moved_surface = moved_surface.reshape(batch, copies, -1, 3)
             if dense is not None:
                 anchor = dense

@@ -193,6 +193,33 @@ def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
         make_config("our", metric_points=3, **TINY)
 
 
+def test_bfloat16_precision_trains_and_is_checked(sample, tmp_path) -> None:
+    """precision=bfloat16 (the networks' products in bfloat16) still fits:
+    the Chamfer loss falls, the outputs are finite float32."""
+    config = make_config("our", iterations=40, precision="bfloat16", **TINY)
+    report = run_reconstruction(sample.frames, config, tmp_path)
+    history = report["history"]
+    assert report["config"]["precision"] == "bfloat16"
+    assert history[-1]["chamfer"] < 0.5 * history[0]["chamfer"]
+    with np.load(tmp_path / "reconstruction.npz") as rec:
+        assert rec["points"].dtype == np.float32 and np.isfinite(rec["points"]).all()
+    with pytest.raises(ValueError, match="precision"):
+        make_config("our", precision="float16")
+
+
+def test_auto_precision_follows_the_hardware() -> None:
+    import torch
+
+    from solver.optimize import resolve_precision
+
+    cpu = torch.device("cpu")
+    assert resolve_precision("float32", cpu) == "float32"
+    assert resolve_precision("bfloat16", cpu) == "bfloat16"
+    assert resolve_precision("auto", torch.device("cuda")) == "float32"
+    fast = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    assert resolve_precision("auto", cpu) == ("bfloat16" if fast else "float32")
+
+
 def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> None:
     from solver.config import effective_iterations
 

@@ -59,6 +59,26 @@ def test_decoder_code_bias_equals_concatenation() -> None:
     torch.testing.assert_close(out[0, p], expected)
 
 
+def test_decoder_under_bfloat16_autocast_keeps_float32_coordinates() -> None:
+    """The Trainer's bfloat16 option: the MLP's products are rounded, the
+    coordinates and Jacobians come back float32 and close to the float32 pass."""
+    torch.manual_seed(3)
+    decoder = AtlasDecoder(n_patches=3, code_size=16, widths=(32, 32))
+    with torch.no_grad():
+        decoder.centre.fill_(0.3)  # bfloat16 would round a coordinate of 0.3 by ~1e-3
+    uv = torch.rand(3, 20, 2)
+    codes = torch.randn(2, 16)
+    exact, exact_jac = decoder(uv, codes, jacobian=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        low, low_jac = decoder(uv, codes, jacobian=True)
+    assert low.dtype == torch.float32 and low_jac.dtype == torch.float32
+    mlp_size = (exact - decoder.centre.unsqueeze(0)).abs().max()  # the skip is the centre here
+    assert (low - exact).abs().max() < 2e-2 * mlp_size  # bfloat16: 8 bits of mantissa
+    assert (low - exact).abs().max() > 0  # the products did run in bfloat16
+    torch.testing.assert_close(low_jac, exact_jac, rtol=5e-2,
+                               atol=5e-2 * float(exact_jac.abs().max()))
+
+
 def test_decoder_checks_shapes() -> None:
     decoder = AtlasDecoder(2, 4, (8,))
     with pytest.raises(ValueError, match="uv must be"):
