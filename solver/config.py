@@ -124,8 +124,9 @@ _FAST: dict[str, Any] = {
     # 2k / 6k / 9k); 9,000 fit in the 10 minutes on 2 cores with the savings below.
     "iterations": 9000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
-    # then trains together at the full rate for longer (walking_cat AUC 94.31 ->
-    # 94.54, rotated 94.60 -> 95.03, ama_crane 90.25 -> 92.39).
+    # then trains together at the full rate for longer (walking_cat AUC 94.31 and
+    # 94.34 -> 94.54 and 95.28 for seeds 0 and 1, rotated 94.60 -> 95.03,
+    # ama_crane 90.25 and 76.99 -> 92.39 and 79.48).
     "lr_drops": (0.9, 0.95),
     # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
     # AUC 67.3 at 6k steps, 77.9 at 15k).
