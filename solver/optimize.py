@@ -130,7 +130,8 @@ class Trainer:
     # -- one step -----------------------------------------------------------
     def low_precision(self) -> torch.autocast:
         """The encoder's and decoder's matrix products in bfloat16 when
-        config.precision says so (the losses stay in float32); else a no-op."""
+        config.precision says so (the losses stay in float32); else a no-op.
+        Training only: `Reconstruction` samples and projects in float32."""
         return torch.autocast(self.device.type, dtype=torch.bfloat16,
                               enabled=self.precision == "bfloat16")
 
