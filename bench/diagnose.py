@@ -35,6 +35,9 @@ def main() -> None:
     parser.add_argument("sequence", help="its name in ../shared/data")
     parser.add_argument("--variant", default="plain", choices=["plain", "rotated", "noisy"])
     parser.add_argument("--pairs", type=int, default=500)
+    parser.add_argument("--from-middle", type=int, default=0, metavar="STEP",
+                        help="also print the AUC of (middle frame, k) for every STEP-th frame k: "
+                             "where along the progressive chain the frames stop agreeing")
     args = parser.parse_args()
 
     with np.load(DATA / f"{args.sequence}.npz") as data:
@@ -72,6 +75,15 @@ def main() -> None:
     print(f"\nmedian error {np.median(err) * 1e3:.1f}, p90 {np.percentile(err, 90) * 1e3:.1f}, "
           f"p99 {np.percentile(err, 99) * 1e3:.1f} (x 1e3)")
     print(f"gross errors (> {GROSS:.3f}): {np.mean(err > GROSS) * 100:.2f}% of vertex matches")
+    if args.from_middle:
+        middle = len(gt) // 2
+        print(f"\nAUC of (middle frame {middle}, k), and the patch with most gross errors:")
+        for k in range(0, len(gt), args.from_middle):
+            e, via = errors(middle, k)
+            worst = np.bincount(via[e > GROSS].astype(np.int64), minlength=1).argmax() \
+                if (e > GROSS).any() else -1
+            print(f"  k {k:4d}  AUC {auc(e):6.2f}  gross {np.mean(e > GROSS) * 100:5.1f}%  "
+                  f"worst patch {worst}")
     counts = np.bincount(np.concatenate(gross_patch).astype(np.int64),
                          minlength=int(patch.max()) + 1)
     if counts.sum():
