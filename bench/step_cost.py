@@ -1,0 +1,87 @@
+"""Cost of one optimisation step of the solver, for configurations side by side.
+
+Each configuration gets its own Trainer on the same point clouds (10,000
+area-uniform points per frame of a ../shared/data sequence), is put at the
+stage where the window covers the whole sequence, and is warmed up so its
+atlas lies near the surface (the k-d tree lookups cost more far from it).
+Then rounds of steps are timed, the configurations taking turns, so the
+machine's noise falls on all of them alike. Prints ms per step (median over
+the rounds) and the ratio to the first configuration.
+
+    python bench/step_cost.py walking_cat base: bf16:precision=bfloat16
+    python bench/step_cost.py walking_cat --threads 1 base: all:metric_points=0
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.accuracy import prepare
+
+
+def parse_variant(text: str) -> tuple[str, dict[str, str]]:
+    """'label:key=value,key=value' -> (label, overrides)."""
+    label, _, rest = text.partition(":")
+    overrides = dict(kv.split("=", 1) for kv in rest.split(",") if kv)
+    return label, overrides
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("sequence", help="its name in ../shared/data")
+    parser.add_argument("variants", nargs="+", metavar="LABEL:KEY=VALUE,...",
+                        help="configurations of the fast preset (an empty override list: "
+                             "the preset itself)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--warmup", type=int, default=1000, help="steps before timing")
+    parser.add_argument("--steps", type=int, default=100, help="steps per timed round")
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+
+    import torch
+
+    from solver.config import make_config
+    from solver.optimize import Trainer, normalise_frames
+
+    torch.set_num_threads(args.threads)
+    _, clouds = prepare(args.sequence, "plain", None, seed=0)
+    frames, _, _ = normalise_frames(clouds)
+    trainers = {}
+    for text in args.variants:
+        label, overrides = parse_variant(text)
+        config = make_config("our", "fast", **overrides)
+        trainer = Trainer(frames, config, torch.device("cpu"))
+        # The full window, before the learning-rate drops; then near the surface.
+        trainer.state.iteration = int(0.7 * config.iterations)
+        started = time.monotonic()
+        for _ in range(args.warmup):
+            trainer.step()
+        print(f"{label}: warmed up in {time.monotonic() - started:.0f} s", file=sys.stderr)
+        trainers[label] = trainer
+
+    times: dict[str, list[float]] = {label: [] for label in trainers}
+    for _ in range(args.rounds):
+        for label, trainer in trainers.items():
+            started = time.perf_counter()
+            for _ in range(args.steps):
+                trainer.step()
+            times[label].append((time.perf_counter() - started) / args.steps * 1e3)
+
+    first = float(np.median(next(iter(times.values()))))
+    print(f"{'config':<12} {'ms/step':>8} {'ratio':>6}   rounds (ms/step)")
+    for label, values in times.items():
+        median = float(np.median(values))
+        rounds = " ".join(f"{v:.1f}" for v in values)
+        print(f"{label:<12} {median:8.1f} {median / first:6.2f}   {rounds}")
+
+
+if __name__ == "__main__":
+    main()
