@@ -27,9 +27,19 @@ from bench.accuracy import prepare
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, str]]:
-    """'label:key=value,key=value' -> (label, overrides)."""
+    """'label:key=value,key=value' -> (label, overrides). A part without '='
+    continues the previous value (lr_drops=0.9,0.95)."""
     label, _, rest = text.partition(":")
-    overrides = dict(kv.split("=", 1) for kv in rest.split(",") if kv)
+    overrides: dict[str, str] = {}
+    key = None
+    for part in filter(None, rest.split(",")):
+        if "=" in part:
+            key, value = part.split("=", 1)
+            overrides[key] = value
+        elif key is None:
+            raise SystemExit(f"{text!r}: {part!r} is not key=value")
+        else:
+            overrides[key] += "," + part
     return label, overrides
 
 
@@ -59,8 +69,8 @@ def main() -> None:
         label, overrides = parse_variant(text)
         config = make_config("our", "fast", **overrides)
         trainer = Trainer(frames, config, torch.device("cpu"))
-        # The full window, before the learning-rate drops; then near the surface.
-        trainer.state.iteration = int(0.7 * config.iterations)
+        # From where the window covers the whole sequence; warmed up near the surface.
+        trainer.state.iteration = int(config.progressive_end * config.iterations)
         started = time.monotonic()
         for _ in range(args.warmup):
             trainer.step()
