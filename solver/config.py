@@ -55,6 +55,7 @@ class SolverConfig:
     dense_nearest: bool = True  # atlas->input Chamfer term against the whole cloud (k-d tree)
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
+    uv_gain: float = 1.0  # scale of the UV weights' initial bound (>1: curved patches)
     # Optimisation.
     iterations: int = 6000
     iterations_per_frame: int = 0  # a floor: a run takes max(iterations, this x frames) steps
@@ -192,6 +193,9 @@ _HELP: dict[str, str] = {
     "dense_nearest": "Chamfer's atlas-to-input term looks up the whole cloud, not the drawn sample",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",
+    "uv_gain": "scale of the UV weights' initial bound: above 1 the patches start curved and "
+               "fit the surface closer; with the preset's window they then slide "
+               "(docs/SOLVER.md, seventh round)",
     "iterations": "optimisation steps",
     "iterations_per_frame": "a floor for long sequences: at least this many steps per frame "
                             "(0: off)",
@@ -286,6 +290,7 @@ def _check(config: SolverConfig) -> None:
     need(config.frame_offset_lr_scale > 0, "frame_offset_lr_scale", "> 0")
     need(config.code_gain >= 0, "code_gain", ">= 0")
     need(config.output_gain >= 0, "output_gain", ">= 0")
+    need(config.uv_gain > 0, "uv_gain", "> 0")
     need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")
     need(0 <= config.iterations_per_frame <= 100_000, "iterations_per_frame",
          "between 0 and 100,000")

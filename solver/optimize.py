@@ -98,7 +98,8 @@ class Trainer:
         self.precision = resolve_precision(config.precision, device)
         torch.manual_seed(config.seed)
         self.model = build_model(config, len(frames))
-        self.model.decoder.reset_parameters(config.code_gain, config.output_gain)
+        self.model.decoder.reset_parameters(config.code_gain, config.output_gain,
+                                            config.uv_gain)
         if config.place_patches:
             middle = frames[len(frames) // 2]
             centres, axes = initial_patches(middle, config.n_patches, config.seed)

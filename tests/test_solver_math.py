@@ -59,6 +59,30 @@ def test_decoder_code_bias_equals_concatenation() -> None:
     torch.testing.assert_close(out[0, p], expected)
 
 
+def test_decoder_uv_gain_bends_the_initial_patches() -> None:
+    """uv_gain scales the UV weights' initial bound (PyTorch's default for the
+    concatenated input, 1 / sqrt(2 + C)); with it the patches start curved, so
+    the part of a patch that no affine map of (u, v) explains grows."""
+    code_size, axis = 64, torch.linspace(0, 1, 12)
+    uv = torch.stack(torch.meshgrid(axis, axis, indexing="ij"), -1).reshape(1, -1, 2)
+    design = torch.cat([uv[0], torch.ones(len(uv[0]), 1)], dim=1)  # (n, 3): u, v, 1
+
+    def non_affine(uv_gain: float) -> float:
+        torch.manual_seed(3)
+        decoder = AtlasDecoder(n_patches=1, code_size=code_size, widths=(32, 32))
+        decoder.reset_parameters(uv_gain=uv_gain)
+        bound = uv_gain / math.sqrt(2 + code_size)
+        assert decoder.uv_weight.abs().max() <= bound
+        assert decoder.uv_weight.abs().max() > 0.9 * bound
+        with torch.no_grad():
+            points, _ = decoder(uv, torch.randn(1, code_size))
+        x = points[0, 0].double()
+        fit = design.double() @ torch.linalg.lstsq(design.double(), x).solution
+        return float((x - fit).norm() / (x - x.mean(0)).norm())
+
+    assert non_affine(11.0) > 5 * non_affine(1.0)
+
+
 def test_decoder_under_bfloat16_autocast_keeps_float32_coordinates() -> None:
     """The Trainer's bfloat16 option: the MLP's products are rounded, the
     coordinates and Jacobians come back float32 and close to the float32 pass."""
