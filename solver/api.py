@@ -21,13 +21,13 @@ import torch
 import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
-from solver.config import SolverConfig, effective_iterations
+from solver.config import SolverConfig, effective_iterations, effective_window_end
 from solver.correspondence import CorrespondenceMaps
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.reconstruction import Reconstruction
 from solver.sequence import validate_frames
 
-__all__ = ["Cancelled", "Progress", "run_reconstruction"]
+__all__ = ["Cancelled", "PreparedInput", "Progress", "prepare_training", "run_reconstruction"]
 
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
 
@@ -70,6 +70,73 @@ def _seed_everything(seed: int) -> None:
     np.random.seed(seed % 2**32)
 
 
+@dataclass
+class PreparedInput:
+    """A sequence made ready for `Trainer`: what `run_reconstruction` trains on.
+
+    frames are the kept input (user coordinates, at most max_input_points a
+    frame); normalised the same frames centred and scaled (solver.optimize) and
+    rigidly pre-aligned (solver.align) when config.align_frames; rotations (T, 3, 3)
+    and translations (T, 3) that alignment, or None.
+    """
+
+    config: SolverConfig
+    device: torch.device
+    frames: list[np.ndarray]
+    normalised: list[np.ndarray]
+    centre: np.ndarray
+    scale: float
+    rotations: np.ndarray | None
+    translations: np.ndarray | None
+    notes: list[str]
+
+
+def prepare_training(
+    frames: list[np.ndarray], config: SolverConfig, device: str | None = None
+) -> PreparedInput:
+    """Seed, resolve the device, precision and step count, subsample, normalise
+    and pre-align validated frames (T arrays (N_k, 3)), exactly as
+    `run_reconstruction` does before it builds its `Trainer`."""
+    dev = resolve_device(device or config.device)
+    _seed_everything(config.seed)
+    notes: list[str] = []
+    precision = resolve_precision(config.precision, dev)
+    if precision != config.precision:
+        notes.append(f"precision {config.precision}: {precision} on this {dev.type}")
+        config = replace(config, precision=precision)
+    steps = effective_iterations(config, len(frames))
+    if steps != config.iterations:
+        notes.append(f"{steps} iterations instead of {config.iterations}: at least "
+                     f"{config.iterations_per_frame} per frame for {len(frames)} frames")
+        config = replace(config, iterations=steps)
+    window_end = effective_window_end(config, len(frames))
+    if window_end != config.progressive_end:
+        notes.append(f"the window covers all {len(frames)} frames at {window_end:.1%} of the "
+                     f"steps: one more frame every {config.progressive_frame_steps} steps")
+        config = replace(config, progressive_end=window_end)
+    rng = np.random.default_rng(config.seed)
+    kept = []
+    for k, frame in enumerate(frames):
+        if len(frame) > config.max_input_points:
+            idx = np.sort(rng.choice(len(frame), config.max_input_points, replace=False))
+            frame = frame[idx]
+            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
+        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
+    frames = kept
+    normalised, centre, scale = normalise_frames(frames)
+    rotations = translations = None
+    if config.align_frames:
+        rotations, translations = align_sequence(normalised, seed=config.seed)
+        normalised = [apply_rigid(f, r, t).astype(np.float32)
+                      for f, r, t in zip(normalised, rotations, translations, strict=True)]
+        angle = np.degrees(np.arccos(np.clip((np.trace(rotations, axis1=1, axis2=2) - 1) / 2,
+                                             -1, 1))).max()
+        notes.append(f"frames rigidly pre-aligned to the middle frame (largest turn "
+                     f"{angle:.0f} degrees)")
+    return PreparedInput(config, dev, frames, normalised, centre, scale, rotations,
+                         translations, notes)
+
+
 def run_reconstruction(
     frames: list[np.ndarray],
     config: SolverConfig,
@@ -106,37 +173,11 @@ def run_reconstruction(
     frames = validate_frames(frames)
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    dev = resolve_device(device or config.device)
-    _seed_everything(config.seed)
-    notes: list[str] = []
-    precision = resolve_precision(config.precision, dev)
-    if precision != config.precision:
-        notes.append(f"precision {config.precision}: {precision} on this {dev.type}")
-        config = replace(config, precision=precision)
-    steps = effective_iterations(config, len(frames))
-    if steps != config.iterations:
-        notes.append(f"{steps} iterations instead of {config.iterations}: at least "
-                     f"{config.iterations_per_frame} per frame for {len(frames)} frames")
-        config = replace(config, iterations=steps)
-    rng = np.random.default_rng(config.seed)
-    kept = []
-    for k, frame in enumerate(frames):
-        if len(frame) > config.max_input_points:
-            idx = np.sort(rng.choice(len(frame), config.max_input_points, replace=False))
-            frame = frame[idx]
-            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
-        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
-    frames = kept
-    normalised, centre, scale = normalise_frames(frames)
-    rotations = translations = None
-    if config.align_frames:
-        rotations, translations = align_sequence(normalised, seed=config.seed)
-        normalised = [apply_rigid(f, r, t).astype(np.float32)
-                      for f, r, t in zip(normalised, rotations, translations, strict=True)]
-        angle = np.degrees(np.arccos(np.clip((np.trace(rotations, axis1=1, axis2=2) - 1) / 2,
-                                             -1, 1))).max()
-        notes.append(f"frames rigidly pre-aligned to the middle frame (largest turn "
-                     f"{angle:.0f} degrees)")
+    prepared = prepare_training(frames, config, device)
+    config, frames, normalised = prepared.config, prepared.frames, prepared.normalised
+    dev, notes = prepared.device, prepared.notes
+    centre, scale = prepared.centre, prepared.scale
+    rotations, translations = prepared.rotations, prepared.translations
 
     def report_progress(stage: str, iteration: int, fraction: float, losses=None, eta=None):
         if progress is not None:

@@ -70,6 +70,8 @@ class SolverConfig:
     alpha_mc: float = 0.1
     alpha_rigid: float = 0.1
     alpha_dsr: float = 0.001
+    alpha_jump: float = 0.0  # weight of the hinge on jumps between a pair's atlases (0: off)
+    jump_factor: float = 3.0  # a jump is a move beyond this x the clouds' own motion
     rigid_copies: int = 4  # including the identity
     rigid_max_translation: float = 0.2
     delta: int = 1
@@ -78,6 +80,7 @@ class SolverConfig:
     progressive_start: float = 0.15  # fraction of iterations where the window starts to widen
     progressive_end: float = 0.75  # fraction where it covers the whole sequence
     progressive_initial_frames: int = 5
+    progressive_frame_steps: int = 0  # >0: a frame joins every this many steps (end follows)
     target_area: float | None = None  # DSR total-area term, when known
     # Baselines (solver.baselines): nricp and cc.
     reference_frame: int = -1  # frame whose points are tracked through the sequence; -1: middle
@@ -135,6 +138,20 @@ _FAST: dict[str, Any] = {
     # Jacobians (two extra passes through each patch MLP) on 10 UV points per
     # patch of the 25: the metric terms are satisfied anyway, a step is 15% cheaper.
     "metric_points": 100,
+    # Curved patches: the UV weights start at 11x the concatenated layer's bound
+    # (about a layer's default for (u, v) alone), so the patches wrap the legs
+    # instead of cutting through them (walking_cat CD 0.80 -> 0.55).
+    "uv_gain": 11.0,
+    # Metric consistency x 10 holds the curved patches' neighbouring frames together.
+    "alpha_mc": 1.0,
+    # The window starts widening at 5% and gains a frame every 105 steps: on
+    # walking_cat it covers the sequence at 40%, on ama_crane (175 frames) at 65%.
+    "progressive_start": 0.05,
+    "progressive_frame_steps": 105,
+    # A hinge on jumps: the same (patch, u, v) may move between a pair's frames
+    # up to 3x the clouds' own motion for free (seed breaks: walking_cat seed 1
+    # 91.08 -> 95.72, ama_crane seed 0 86.19 -> 88.46).
+    "alpha_jump": 10.0,
 }
 
 # The published settings (Bednarik et al., TPAMI; the supplementary's table).
@@ -163,15 +180,17 @@ _PAPER: dict[str, Any] = {
 
 _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     "our": {},
-    # The baselines as published: no metric consistency, no rigidity, no
-    # progressive sampling and no pre-alignment (the same network otherwise).
-    "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
-                 "align_frames": False},
-    "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
-            "align_frames": False},
-    "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
-              "iterations_per_frame": 0},
-    "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "progressive": False, "rigid_copies": 1,
+    # The baselines as published: no metric consistency, no rigidity, no jump
+    # hinge, no progressive sampling and no pre-alignment, PyTorch's default
+    # start for the patches (the same network otherwise).
+    "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
+                 "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0},
+    "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
+            "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0},
+    "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
+              "rigid_copies": 1, "iterations_per_frame": 0},
+    "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
+           "rigid_copies": 1,
            "code_size": 256, "decoder_widths": (256, 256, 128), "learning_rate": 1e-3,
            "iterations": 3000, "pairs_per_step": 4, "iterations_per_frame": 0},
 }
@@ -210,6 +229,10 @@ _HELP: dict[str, str] = {
     "alpha_mc": "weight of the metric-consistency loss",
     "alpha_rigid": "weight of L_rigid",
     "alpha_dsr": "weight of the DSR distortion terms (method dsr)",
+    "alpha_jump": "weight of the jump hinge: the same (patch, u, v) of a pair's two frames "
+                  "moving further apart than jump_factor x the clouds' motion (0: off)",
+    "jump_factor": "the jump hinge's allowance, in units of the 95th percentile of the "
+                   "nearest-point distances between the two frames' clouds",
     "rigid_copies": "rigidly moved copies per frame for L_rigid, the identity included",
     "rigid_max_translation": "largest translation of a rigid copy",
     "delta": "largest frame distance |i - j| of a metric-consistency pair",
@@ -218,6 +241,9 @@ _HELP: dict[str, str] = {
     "progressive_start": "fraction of the iterations where the window starts widening",
     "progressive_end": "fraction of the iterations where the window covers the sequence",
     "progressive_initial_frames": "frames in the initial window",
+    "progressive_frame_steps": "0: the window widens from progressive_start to progressive_end; "
+                               "above 0: it gains one frame every this many steps from "
+                               "progressive_start, and progressive_end is only a cap",
     "target_area": "known total surface area for the DSR area term (normalised units)",
     "reference_frame": "nricp, cc: frame whose points are tracked in the outputs (-1: middle)",
     "nricp_strategy": "nricp: direct pairs, or propagate-nn / -hungarian / -deform frame to frame",
@@ -303,7 +329,8 @@ def _check(config: SolverConfig) -> None:
     metric_ok = config.n_patches <= config.metric_points <= config.atlas_points
     need(config.metric_points == 0 or metric_ok, "metric_points",
          "0 (all) or between n_patches and atlas_points")
-    for name in ("alpha_mc", "alpha_rigid", "alpha_dsr"):
+    need(config.jump_factor > 0, "jump_factor", "> 0")
+    for name in ("alpha_mc", "alpha_rigid", "alpha_dsr", "alpha_jump"):
         need(getattr(config, name) >= 0, name, ">= 0")
     need(1 <= config.rigid_copies <= 64, "rigid_copies", "between 1 and 64")
     need(config.rigid_max_translation >= 0, "rigid_max_translation", ">= 0")
@@ -314,6 +341,8 @@ def _check(config: SolverConfig) -> None:
         "<= progressive_end, both in [0, 1]",
     )
     need(config.progressive_initial_frames >= 2, "progressive_initial_frames", ">= 2")
+    need(0 <= config.progressive_frame_steps <= 1_000_000, "progressive_frame_steps",
+         "between 0 and 1,000,000")
     need(config.target_area is None or config.target_area > 0, "target_area", "> 0")
     need(config.reference_frame >= -1, "reference_frame", ">= -1 (-1: the middle frame)")
     need(config.nricp_strategy in NRICP_STRATEGIES, "nricp_strategy", f"one of {NRICP_STRATEGIES}")
@@ -366,6 +395,20 @@ def effective_iterations(config: SolverConfig, n_frames: int) -> int:
     """The steps a run on n_frames frames takes: max(iterations,
     iterations_per_frame x n_frames), capped at 10,000,000."""
     return min(max(config.iterations, config.iterations_per_frame * n_frames), 10_000_000)
+
+
+def effective_window_end(config: SolverConfig, n_frames: int) -> float:
+    """Where (fraction of the steps) the progressive window covers n_frames
+    frames: progressive_end, or with progressive_frame_steps k > 0,
+    progressive_start + (n_frames - initial frames) x k / steps, capped at
+    progressive_end. Rounded to 6 decimals, so that applying it twice changes
+    nothing and a run with the resolved end set explicitly is the same run."""
+    if not config.progressive or config.progressive_frame_steps == 0:
+        return config.progressive_end
+    missing = max(n_frames - config.progressive_initial_frames, 0)
+    steps = effective_iterations(config, n_frames)
+    end = config.progressive_start + missing * config.progressive_frame_steps / steps
+    return min(config.progressive_end, round(end, 6))
 
 
 def parameter_schema() -> dict[str, dict[str, Any]]:

@@ -58,6 +58,27 @@ def metric_consistency(efg_a: torch.Tensor, efg_b: torch.Tensor) -> torch.Tensor
     return frob.mean()
 
 
+def jump_hinge(
+    points_a: torch.Tensor, points_b: torch.Tensor, allowance: torch.Tensor
+) -> torch.Tensor:
+    """Mean squared excess of the distance between the same atlas points of two
+    frames over an allowance: mean relu(|a - b| - allowance)^2.
+
+    points_a, points_b: (K, M, 3) the two frames of K pairs at the same UV points;
+    allowance: (K,) distances, normalised units. Returns a scalar. Zero while
+    every point moves less than its pair's allowance, so ordinary motion is
+    free and only jumps (a patch swapping places between neighbouring frames)
+    are penalised.
+    """
+    if points_a.shape != points_b.shape or points_a.ndim != 3:
+        raise ValueError(f"need two (K, M, 3), got {tuple(points_a.shape)}, "
+                         f"{tuple(points_b.shape)}")
+    if allowance.shape != points_a.shape[:1]:
+        raise ValueError(f"allowance must be ({points_a.shape[0]},), got {tuple(allowance.shape)}")
+    distance = (points_a - points_b).pow(2).sum(-1).clamp_min(1e-12).sqrt()
+    return torch.relu(distance - allowance[:, None]).pow(2).mean()
+
+
 def determinant(efg: torch.Tensor) -> torch.Tensor:
     """det g = EG - F^2. efg (..., 3) -> (...)."""
     return efg[..., 0] * efg[..., 2] - efg[..., 1] ** 2

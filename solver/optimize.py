@@ -19,13 +19,14 @@ from solver.config import SolverConfig
 from solver.losses import (
     chamfer,
     dsr_distortion,
+    jump_hinge,
     metric_consistency,
     metric_tensor,
     rigid_target_loss,
     total_area,
 )
 from solver.model import AtlasModel, initial_patches
-from solver.nearest import FrameNeighbours
+from solver.nearest import FrameNeighbours, cloud_motion
 from solver.rigid import random_rigid
 from solver.schedule import FrameSampler
 
@@ -115,6 +116,12 @@ class Trainer:
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
         self.neighbours = FrameNeighbours(self.frames) if config.dense_nearest else None
+        # The jump hinge's allowance for frames i, j: jump_factor x the clouds'
+        # motion summed from i to j (path[k] = motion from frame 0 to frame k).
+        self.motion_path = None
+        if config.alpha_jump > 0:
+            motion = cloud_motion(frames)
+            self.motion_path = np.concatenate([[0.0], np.cumsum(motion)])
         self.sampler = FrameSampler(
             len(frames),
             delta=config.delta,
@@ -186,6 +193,14 @@ class Trainer:
         loss_cd = cd_per_frame.mean()
         total = loss_cd
         losses = {"chamfer": loss_cd}
+        if self.motion_path is not None:
+            allowance = cfg.jump_factor * np.abs(self.motion_path[pairs[:, 1]]
+                                                 - self.motion_path[pairs[:, 0]])
+            loss_jump = jump_hinge(flat[0::2], flat[1::2],
+                                   torch.as_tensor(allowance, dtype=flat.dtype,
+                                                   device=self.device))
+            total = total + cfg.alpha_jump * loss_jump
+            losses["jump"] = loss_jump
         if need_metric:
             efg = metric_tensor(jac)  # (B, P, n, 3)
             if cfg.alpha_mc > 0:

@@ -233,3 +233,32 @@ def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> N
     assert report["iterations"] == 18 == report["config"]["iterations"]
     assert any("18 iterations instead of 4" in n for n in report["notes"])
     assert {p.total for p in seen} == {18}
+
+
+def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path) -> None:
+    """A Trainer on prepare_training's output follows run_reconstruction's
+    trajectory exactly (bench/window_probe.py relies on it)."""
+    from solver.api import prepare_training
+    from solver.optimize import Trainer
+    from solver.reconstruction import Reconstruction
+
+    config = make_config("our", iterations=10, **TINY)
+    run_reconstruction(sample.frames, config, tmp_path / "run")
+    run = prepare_training(sample.frames, config)
+    assert run.rotations is not None and len(run.normalised) == len(sample.frames)
+    trainer = Trainer(run.normalised, run.config, run.device)
+    trainer.run()
+    recon = Reconstruction(trainer.model, run.normalised, run.centre, run.scale, run.config,
+                           run.device, run.rotations, run.translations)
+    points, _, _ = recon.scoring_sample(recon.patch_ok())
+    with np.load(tmp_path / "run/reconstruction.npz") as rec:
+        np.testing.assert_array_equal(points, rec["points"])
+
+
+def test_window_end_is_resolved_and_recorded(sample, tmp_path) -> None:
+    """With progressive_frame_steps the run records the window end it used."""
+    config = make_config("our", iterations=40, progressive_start=0.05,
+                         progressive_initial_frames=2, progressive_frame_steps=5, **TINY)
+    report = run_reconstruction(sample.frames, config, tmp_path)
+    assert report["config"]["progressive_end"] == 0.55  # 0.05 + 4 frames x 5 / 40
+    assert any("one more frame every 5 steps" in note for note in report["notes"])

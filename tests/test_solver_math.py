@@ -12,13 +12,14 @@ from solver.losses import (
     chamfer,
     determinant,
     dsr_distortion,
+    jump_hinge,
     metric_consistency,
     metric_tensor,
     rigid_target_loss,
     total_area,
 )
 from solver.model import AtlasDecoder, AtlasModel, PointNetEncoder
-from solver.nearest import FrameNeighbours, _brute_force_nearest
+from solver.nearest import FrameNeighbours, _brute_force_nearest, cloud_motion
 from solver.rigid import axis_angle_matrix, random_rigid
 
 torch.set_default_dtype(torch.float32)
@@ -173,6 +174,33 @@ def test_chamfer_with_dense_nearest_points() -> None:
     torch.testing.assert_close(torch.tensor(dense[2])[idx], looked_up[0])
     with pytest.raises(ValueError, match="predicted_nearest"):
         chamfer(p, sample[ids], looked_up[:, :5])
+
+
+def test_jump_hinge_is_free_below_the_allowance() -> None:
+    """Moves within a pair's allowance cost nothing; beyond it, the squared excess."""
+    a = torch.zeros(2, 4, 3)
+    b = torch.zeros(2, 4, 3)
+    b[0, :, 0] = 0.05  # pair 0: every point moves 0.05
+    b[1, 0, 1] = 0.5  # pair 1: one point jumps 0.5
+    allowance = torch.tensor([0.1, 0.1])
+    assert jump_hinge(a, b, allowance).item() == pytest.approx(0.4**2 / 8)
+    b.requires_grad_(True)
+    jump_hinge(a, b, torch.tensor([0.01, 0.6])).backward()
+    assert (b.grad[0, :, 0] > 0).all() and b.grad[1].abs().max() == 0
+    with pytest.raises(ValueError, match="allowance"):
+        jump_hinge(a, b, allowance[:1])
+
+
+def test_cloud_motion_measures_a_translation() -> None:
+    """Clouds translated by 0.2 then not at all: the motion is 0.2 then ~0."""
+    rng = np.random.default_rng(2)
+    cloud = rng.random((400, 3)) * [10.0, 10.0, 0.0]  # a sparse sheet, spacing ~0.5
+    up = np.array([0.0, 0.0, 0.2])
+    frames = [cloud, cloud + up, cloud + up]
+    motion = cloud_motion(frames)
+    assert motion.shape == (2,)
+    assert motion[0] == pytest.approx(0.2, rel=1e-6)
+    assert motion[1] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_dsr_distortion_zero_for_a_similarity_and_positive_otherwise() -> None:

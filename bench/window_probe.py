@@ -1,0 +1,100 @@
+"""The first steps of a run, scored along the way: does the chain break early?
+
+A reconstruction whose frames stop agreeing usually breaks early: between two
+neighbouring frames of the initial window, or while the window widens (the
+crane's bad seeds, docs/SOLVER.md fifth and seventh rounds). This drives a
+`Trainer` exactly as `solver.api.run_reconstruction` does (same preparation,
+same seed, so the same trajectory) for the first `--steps` steps, and every
+`--every` steps scores each pair of neighbouring frames inside the window with
+the EVALUATION.md protocol (AUC of the pair's vertex matches). Scoring does not
+touch the training's random streams.
+
+    python bench/window_probe.py ama_crane --steps 1500 --every 500 --threads 1
+    python bench/window_probe.py ama_crane --seed 1 --set alpha_jump=1
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.accuracy import prepare
+from solver.evaluation import PCK_THRESHOLDS, pck_auc
+
+GROSS = float(np.sqrt(PCK_THRESHOLDS[-1]))
+
+
+def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int
+                     ) -> list[tuple[int, float, float]]:
+    """(k, AUC, gross share) of each pair (k, k + 1) with lo <= k < k + 1 < hi.
+
+    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
+    out = []
+    for a in range(lo, hi - 1):
+        _, j = cKDTree(points[a]).query(gt[a])
+        _, k = cKDTree(gt[a + 1]).query(points[a + 1][j])
+        err = np.linalg.norm(gt[a + 1][k] - gt[a + 1], axis=1)
+        out.append((a, pck_auc(err), float(np.mean(err > GROSS))))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("sequence", help="its name in ../shared/data")
+    parser.add_argument("--variant", default="plain", choices=["plain", "rotated", "noisy"])
+    parser.add_argument("--preset", default="fast")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=1500, help="stop after this many steps")
+    parser.add_argument("--every", type=int, default=500, help="score every this many steps")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--threads", type=int, default=0)
+    args = parser.parse_args()
+
+    import torch
+
+    from solver.api import prepare_training
+    from solver.config import make_config
+    from solver.optimize import Trainer
+    from solver.reconstruction import Reconstruction
+    from solver.sequence import validate_frames
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    overrides = dict(kv.split("=", 1) for kv in args.set)
+    config = make_config("our", args.preset, seed=args.seed, **overrides)
+    gt, clouds = prepare(args.sequence, args.variant, None, args.seed)
+    run = prepare_training(validate_frames(clouds), config)
+    trainer = Trainer(run.normalised, run.config, run.device)
+    print(f"{args.sequence} seed {args.seed}: {run.config.iterations} steps in the full run; "
+          f"overrides {overrides or 'none'}")
+    started = time.monotonic()
+    while trainer.state.iteration < min(args.steps, run.config.iterations):
+        trainer.step()
+        it = trainer.state.iteration
+        if it % args.every and it != args.steps:
+            continue
+        lo, hi = trainer.sampler.window(it / run.config.iterations)
+        recon = Reconstruction(trainer.model, run.normalised, run.centre, run.scale,
+                               run.config, run.device, run.rotations, run.translations)
+        points, _, _ = recon.scoring_sample(recon.patch_ok())
+        trainer.model.train()
+        scores = neighbour_scores(points, gt, lo, hi)
+        worst = min(scores, key=lambda s: s[1])
+        aucs = [s[1] for s in scores]
+        print(f"step {it:6d} ({time.monotonic() - started:6.0f} s)  window {lo}-{hi - 1}  "
+              f"neighbours AUC min {worst[1]:.2f} ({worst[0]}-{worst[0] + 1}, gross "
+              f"{worst[2] * 100:.1f}%)  median {np.median(aucs):.2f}", flush=True)
+        if hi - lo <= 12:
+            print("    " + "  ".join(f"{k}-{k + 1}: {a:.1f}" for k, a, _ in scores), flush=True)
+
+
+if __name__ == "__main__":
+    main()
