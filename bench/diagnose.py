@@ -22,10 +22,9 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import DATA, rotated
-from solver.evaluation import PCK_THRESHOLDS, draw_pairs, normalise_vertices
+from solver.evaluation import GROSS_ERROR as GROSS
+from solver.evaluation import atlas_transfer, draw_pairs, normalise_vertices
 from solver.evaluation import pck_auc as auc
-
-GROSS = float(np.sqrt(PCK_THRESHOLDS[-1]))  # errors above this count 0 at every threshold
 
 
 def main() -> None:
@@ -50,8 +49,7 @@ def main() -> None:
     gt_trees = [cKDTree(g) for g in gt]
 
     def errors(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        _, j = pred_trees[a].query(gt[a])
-        _, k = gt_trees[b].query(predicted[b][j])
+        j, k = atlas_transfer(pred_trees[a], gt[a], predicted[b], gt_trees[b])
         return np.linalg.norm(gt[b][k] - gt[b], axis=1), patch[j]
 
     bins = [(1, 1), (2, 5), (6, 15), (16, len(gt))]

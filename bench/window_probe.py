@@ -26,9 +26,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import prepare
-from solver.evaluation import PCK_THRESHOLDS, pck_auc
-
-GROSS = float(np.sqrt(PCK_THRESHOLDS[-1]))
+from solver.evaluation import GROSS_ERROR, atlas_transfer, pck_auc
 
 
 def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int
@@ -38,10 +36,9 @@ def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int
     points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
     out = []
     for a in range(lo, hi - 1):
-        _, j = cKDTree(points[a]).query(gt[a])
-        _, k = cKDTree(gt[a + 1]).query(points[a + 1][j])
+        _, k = atlas_transfer(cKDTree(points[a]), gt[a], points[a + 1], cKDTree(gt[a + 1]))
         err = np.linalg.norm(gt[a + 1][k] - gt[a + 1], axis=1)
-        out.append((a, pck_auc(err), float(np.mean(err > GROSS))))
+        out.append((a, pck_auc(err), float(np.mean(err > GROSS_ERROR))))
     return out
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.02, 100)  # squared distances
+GROSS_ERROR = float(np.sqrt(PCK_THRESHOLDS[-1]))  # errors above this count 0 at every threshold
 
 
 @dataclass
@@ -77,6 +78,17 @@ def pair_errors(
     return error, rank
 
 
+def atlas_transfer(
+    tree_predicted_a: cKDTree, gt_a: np.ndarray, predicted_b: np.ndarray, tree_gt_b: cKDTree
+) -> tuple[np.ndarray, np.ndarray]:
+    """The protocol's match of each ground-truth vertex of A in frame B through
+    the atlas: j (V,) the sample point nearest each vertex of A (a tree over
+    predicted A), and k_p (V,) the vertex of B nearest predicted_b[j]."""
+    _, j = tree_predicted_a.query(gt_a)
+    _, k_p = tree_gt_b.query(predicted_b[j])
+    return j, k_p
+
+
 def pck_auc(errors: np.ndarray) -> float:
     """AUC x 100 of Euclidean errors (V,): the mean over PCK_THRESHOLDS of the
     share of squared errors at or below the threshold."""
@@ -122,8 +134,7 @@ def evaluate_atlas(
     gt_trees = [cKDTree(g) for g in gt_vertices]
     errors, ranks = [], []
     for a, b in draw_pairs(n_frames, n_pairs, seed):
-        _, j = pred_trees[a].query(gt_vertices[a])
-        _, k_p = gt_trees[b].query(predicted[b][j])
+        _, k_p = atlas_transfer(pred_trees[a], gt_vertices[a], predicted[b], gt_trees[b])
         error, rank = pair_errors(gt_vertices[b], k_p, gt_trees[b])
         errors.append(error)
         ranks.append(rank)

@@ -50,12 +50,15 @@ class FrameNeighbours:
         return torch.stack(out)
 
 
-def cloud_motion(clouds: list[np.ndarray], quantile: float = 0.95) -> np.ndarray:
+def cloud_motion(clouds: list[np.ndarray], quantile: float = 0.95,
+                 trees: list[cKDTree] | None = None) -> np.ndarray:
     """How far each frame's cloud moves to the next: (T - 1,) the `quantile` of
     the nearest-point distances from frame k to k + 1 and back (normalised
     units). A lower bound on how far the material moves (a slide along the
-    surface does not show), so an allowance built on it takes a factor."""
-    trees = [cKDTree(np.asarray(c, dtype=np.float64)) for c in clouds]
+    surface does not show), so an allowance built on it takes a factor.
+    trees: k-d trees of the clouds where the caller has them (FrameNeighbours)."""
+    if trees is None:
+        trees = [cKDTree(np.asarray(c, dtype=np.float64)) for c in clouds]
     out = np.empty(max(len(clouds) - 1, 0))
     for k in range(len(clouds) - 1):
         there, _ = trees[k + 1].query(clouds[k])
