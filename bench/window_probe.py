@@ -6,11 +6,13 @@ crane's bad seeds, docs/SOLVER.md fifth and seventh rounds). This drives a
 `Trainer` exactly as `solver.api.run_reconstruction` does (same preparation,
 same seed, so the same trajectory) for the first `--steps` steps, and every
 `--every` steps scores each pair of neighbouring frames inside the window with
-the EVALUATION.md protocol (AUC of the pair's vertex matches). Scoring does not
+the EVALUATION.md protocol (AUC of the pair's vertex matches), and with
+`--from-middle` each frame of the window against the middle one. Scoring does not
 touch the training's random streams.
 
     python bench/window_probe.py ama_crane --steps 1500 --every 500 --threads 1
     python bench/window_probe.py ama_crane --seed 1 --set alpha_jump=1
+    python bench/window_probe.py walking_cat --seed 1 --steps 3000 --every 250 --from-middle
 """
 
 from __future__ import annotations
@@ -29,17 +31,21 @@ from bench.accuracy import prepare
 from solver.evaluation import GROSS_ERROR, atlas_transfer, pck_auc
 
 
+def pair_score(points: np.ndarray, gt: np.ndarray, a: int, b: int) -> tuple[float, float]:
+    """(AUC, gross share) of the vertex matches from frame a to frame b.
+
+    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
+    _, k = atlas_transfer(cKDTree(points[a]), gt[a], points[b], cKDTree(gt[b]))
+    err = np.linalg.norm(gt[b][k] - gt[b], axis=1)
+    return pck_auc(err), float(np.mean(err > GROSS_ERROR))
+
+
 def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int
                      ) -> list[tuple[int, float, float]]:
     """(k, AUC, gross share) of each pair (k, k + 1) with lo <= k < k + 1 < hi.
 
     points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
-    out = []
-    for a in range(lo, hi - 1):
-        _, k = atlas_transfer(cKDTree(points[a]), gt[a], points[a + 1], cKDTree(gt[a + 1]))
-        err = np.linalg.norm(gt[a + 1][k] - gt[a + 1], axis=1)
-        out.append((a, pck_auc(err), float(np.mean(err > GROSS_ERROR))))
-    return out
+    return [(a, *pair_score(points, gt, a, a + 1)) for a in range(lo, hi - 1)]
 
 
 def main() -> None:
@@ -53,6 +59,9 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=500, help="score every this many steps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--from-middle", action="store_true",
+                        help="also score (middle frame, k) for every frame k of the window: "
+                             "a slide or swap that builds up over several frames shows there")
     args = parser.parse_args()
 
     import torch
@@ -91,6 +100,12 @@ def main() -> None:
               f"{worst[2] * 100:.1f}%)  median {np.median(aucs):.2f}", flush=True)
         if hi - lo <= 12:
             print("    " + "  ".join(f"{k}-{k + 1}: {a:.1f}" for k, a, _ in scores), flush=True)
+        if args.from_middle:
+            middle = len(gt) // 2
+            chain = [(k, *pair_score(points, gt, middle, k)) for k in range(lo, hi) if k != middle]
+            print(f"    from {middle}: " + "  ".join(
+                f"{k}: {a:.1f}" + (f" ({g * 100:.0f}%)" if g >= 0.005 else "")
+                for k, a, g in chain), flush=True)
 
 
 if __name__ == "__main__":
