@@ -31,21 +31,36 @@ from bench.accuracy import prepare
 from solver.evaluation import GROSS_ERROR, atlas_transfer, pck_auc
 
 
-def pair_score(points: np.ndarray, gt: np.ndarray, a: int, b: int) -> tuple[float, float]:
-    """(AUC, gross share) of the vertex matches from frame a to frame b.
+class PairScorer:
+    """Scores frame pairs of one scoring sample with the EVALUATION.md protocol.
 
-    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
-    _, k = atlas_transfer(cKDTree(points[a]), gt[a], points[b], cKDTree(gt[b]))
-    err = np.linalg.norm(gt[b][k] - gt[b], axis=1)
-    return pck_auc(err), float(np.mean(err > GROSS_ERROR))
+    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised;
+    gt_trees: k-d trees of gt where the caller keeps them across samples. The
+    sample's trees are built once per frame, on first use."""
+
+    def __init__(self, points: np.ndarray, gt: np.ndarray,
+                 gt_trees: list[cKDTree] | None = None) -> None:
+        self.points, self.gt = points, gt
+        self.gt_trees = gt_trees if gt_trees is not None else [cKDTree(g) for g in gt]
+        self._trees: dict[int, cKDTree] = {}
+
+    def __call__(self, a: int, b: int) -> tuple[float, float]:
+        """(AUC, gross share) of the vertex matches from frame a to frame b."""
+        if a not in self._trees:
+            self._trees[a] = cKDTree(self.points[a])
+        _, k = atlas_transfer(self._trees[a], self.gt[a], self.points[b], self.gt_trees[b])
+        err = np.linalg.norm(self.gt[b][k] - self.gt[b], axis=1)
+        return pck_auc(err), float(np.mean(err > GROSS_ERROR))
 
 
-def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int
-                     ) -> list[tuple[int, float, float]]:
+def neighbour_scores(points: np.ndarray, gt: np.ndarray, lo: int, hi: int,
+                     scorer: PairScorer | None = None) -> list[tuple[int, float, float]]:
     """(k, AUC, gross share) of each pair (k, k + 1) with lo <= k < k + 1 < hi.
 
-    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised."""
-    return [(a, *pair_score(points, gt, a, a + 1)) for a in range(lo, hi - 1)]
+    points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised;
+    scorer: a PairScorer of the same points and gt, to share its trees."""
+    scorer = scorer or PairScorer(points, gt)
+    return [(a, *scorer(a, a + 1)) for a in range(lo, hi - 1)]
 
 
 def main() -> None:
@@ -81,6 +96,7 @@ def main() -> None:
     trainer = Trainer(run.normalised, run.config, run.device)
     print(f"{args.sequence} seed {args.seed}: {run.config.iterations} steps in the full run; "
           f"overrides {overrides or 'none'}")
+    gt_trees = [cKDTree(g) for g in gt]
     started = time.monotonic()
     while trainer.state.iteration < min(args.steps, run.config.iterations):
         trainer.step()
@@ -92,7 +108,8 @@ def main() -> None:
                                run.config, run.device, run.rotations, run.translations)
         points, _, _ = recon.scoring_sample(recon.patch_ok())
         trainer.model.train()
-        scores = neighbour_scores(points, gt, lo, hi)
+        scorer = PairScorer(points, gt, gt_trees)
+        scores = neighbour_scores(points, gt, lo, hi, scorer)
         worst = min(scores, key=lambda s: s[1])
         aucs = [s[1] for s in scores]
         print(f"step {it:6d} ({time.monotonic() - started:6.0f} s)  window {lo}-{hi - 1}  "
@@ -102,7 +119,7 @@ def main() -> None:
             print("    " + "  ".join(f"{k}-{k + 1}: {a:.1f}" for k, a, _ in scores), flush=True)
         if args.from_middle:
             middle = len(gt) // 2
-            chain = [(k, *pair_score(points, gt, middle, k)) for k in range(lo, hi) if k != middle]
+            chain = [(k, *scorer(middle, k)) for k in range(lo, hi) if k != middle]
             print(f"    from {middle}: " + "  ".join(
                 f"{k}: {a:.1f}" + (f" ({g * 100:.0f}%)" if g >= 0.005 else "")
                 for k, a, g in chain), flush=True)

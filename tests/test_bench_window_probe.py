@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from bench.window_probe import neighbour_scores, pair_score
+from bench.window_probe import PairScorer, neighbour_scores
 
 
 def _moving_points(n_frames: int = 3, n: int = 400) -> np.ndarray:
@@ -15,7 +15,7 @@ def _moving_points(n_frames: int = 3, n: int = 400) -> np.ndarray:
 
 def test_an_exact_atlas_scores_full_marks():
     gt = _moving_points()
-    auc, gross = pair_score(gt.copy(), gt, 0, 2)
+    auc, gross = PairScorer(gt.copy(), gt)(0, 2)
     assert auc == 100.0 and gross == 0.0
 
 
@@ -24,7 +24,7 @@ def test_a_swapped_frame_scores_less_and_shows_gross_errors():
     points = gt.copy()
     # The atlas of frame 1 puts each (patch, u, v) on another point, far away.
     points[1] = points[1][np.random.default_rng(1).permutation(len(points[1]))]
-    auc, gross = pair_score(points, gt, 0, 1)
+    auc, gross = PairScorer(points, gt)(0, 1)
     assert auc < 50.0 and gross > 0.5
     scores = neighbour_scores(points, gt, 0, 3)
     assert [k for k, _, _ in scores] == [0, 1]
