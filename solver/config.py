@@ -52,6 +52,7 @@ class SolverConfig:
     frame_offset_lr_scale: float = 1.0  # their learning rate relative to the rest
     align_frames: bool = True  # rigid pre-alignment to the middle frame (solver.align)
     place_patches: bool = True  # start from flat squares spread over the middle frame
+    geodesic_patches: bool = False  # each square fits the points nearest along the surface
     dense_nearest: bool = True  # atlas->input Chamfer term against the whole cloud (k-d tree)
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
@@ -152,6 +153,11 @@ _FAST: dict[str, Any] = {
     # up to 3x the clouds' own motion for free (seed breaks: walking_cat seed 1
     # 91.08 -> 95.72, ama_crane seed 0 86.19 -> 88.46).
     "alpha_jump": 10.0,
+    # Each starting square fits the points nearest its centre along the surface:
+    # in space, a square at a foot took in the next foot too, and the cat's
+    # seeds broke where legs cross (walking_cat seeds 0-3: 95.71, 95.72, 86.94,
+    # 89.93 -> 96.08, 96.44, 93.82, 96.26).
+    "geodesic_patches": True,
 }
 
 # The published settings (Bednarik et al., TPAMI; the supplementary's table).
@@ -184,9 +190,11 @@ _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     # hinge, no progressive sampling and no pre-alignment, PyTorch's default
     # start for the patches (the same network otherwise).
     "atlasnet": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
-                 "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0},
+                 "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0,
+                 "geodesic_patches": False},
     "dsr": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
-            "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0},
+            "rigid_copies": 1, "align_frames": False, "uv_gain": 1.0,
+            "geodesic_patches": False},
     "nricp": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
               "rigid_copies": 1, "iterations_per_frame": 0},
     "cc": {"alpha_mc": 0.0, "alpha_rigid": 0.0, "alpha_jump": 0.0, "progressive": False,
@@ -209,6 +217,8 @@ _HELP: dict[str, str] = {
     "frame_offset_lr_scale": "learning rate of the per-frame code offsets, relative",
     "align_frames": "rigidly pre-align every frame to the middle frame's pose (ICP chain)",
     "place_patches": "start from flat squares spread over the middle frame (data-dependent)",
+    "geodesic_patches": "fit each starting square to the points nearest its centre along the "
+                        "surface (a k-nearest graph), not in space",
     "dense_nearest": "Chamfer's atlas-to-input term looks up the whole cloud, not the drawn sample",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",

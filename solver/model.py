@@ -190,13 +190,15 @@ class AtlasModel(nn.Module):
 
 
 def initial_patches(
-    points: np.ndarray, n_patches: int, seed: int = 0
+    points: np.ndarray, n_patches: int, seed: int = 0, geodesic: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Flat squares spread over a point cloud, for `AtlasDecoder.place_patches`.
 
     Centres by farthest-point sampling; each square spans the two principal
     directions of the points nearest its centre (N / P of them), with sides
-    sqrt(12) standard deviations (a uniform square's extent).
+    sqrt(12) standard deviations (a uniform square's extent). Nearest in space,
+    or with `geodesic` along the surface (`geodesic_nearest`): in space, a
+    square at a foot can take in the next foot and span the gap between them.
     Args:
         points: (N, 3).
     Returns:
@@ -213,7 +215,10 @@ def initial_patches(
         dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
     centres = points[chosen]
     k = max(8, min(len(points), len(points) // n_patches))
-    _, idx = cKDTree(points).query(centres, k=k)
+    if geodesic:
+        idx = geodesic_nearest(points, np.asarray(chosen), k)
+    else:
+        _, idx = cKDTree(points).query(centres, k=k)
     axes = np.empty((n_patches, 2, 3))
     for p in range(n_patches):
         local = points[idx[p]] - points[idx[p]].mean(axis=0)
@@ -221,3 +226,31 @@ def initial_patches(
         std = sing[:2] / np.sqrt(len(local))
         axes[p] = vt[:2] * (np.sqrt(12.0) * std)[:, None]
     return centres.astype(np.float32), axes.astype(np.float32)
+
+
+def geodesic_nearest(points: np.ndarray, sources: np.ndarray, k: int,
+                     neighbours: int = 8) -> np.ndarray:
+    """(S, k) indices of the k points nearest each source along the surface.
+
+    Distances are shortest paths in the graph of each point's `neighbours`
+    nearest points, without edges longer than 5x the median nearest-point
+    spacing, so two limbs that nearly touch stay apart. Where a source's part
+    of the graph has fewer than k points, the rest are taken in Euclidean order.
+    points: (N, 3); sources: (S,) indices into points.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    n = len(points)
+    tree = cKDTree(points)
+    dist, idx = tree.query(points, k=min(neighbours + 1, n))
+    limit = 5.0 * np.median(dist[:, 1])
+    keep = (dist > 0) & (dist <= limit)
+    rows = np.repeat(np.arange(n), idx.shape[1])[keep.ravel()]
+    graph = coo_matrix((dist[keep], (rows, idx[keep])), shape=(n, n)).tocsr()
+    along = dijkstra(graph, directed=False, indices=sources)  # (S, N), inf if apart
+    euclid = np.linalg.norm(points[None, :, :] - points[sources][:, None, :], axis=-1)
+    # Unreachable points rank after every reachable one, by Euclidean distance.
+    order = np.where(np.isfinite(along), along, along[np.isfinite(along)].max() + euclid)
+    return np.argsort(order, axis=1)[:, :k]

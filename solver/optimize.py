@@ -103,7 +103,8 @@ class Trainer:
                                             config.uv_gain)
         if config.place_patches:
             middle = frames[len(frames) // 2]
-            centres, axes = initial_patches(middle, config.n_patches, config.seed)
+            centres, axes = initial_patches(middle, config.n_patches, config.seed,
+                                            geodesic=config.geodesic_patches)
             self.model.decoder.place_patches(torch.from_numpy(centres), torch.from_numpy(axes))
         self.model = self.model.to(device)
         offsets = [self.model.frame_offsets]

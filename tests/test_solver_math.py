@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from solver.losses import (
     chamfer,
@@ -243,3 +244,28 @@ def test_model_wires_encoder_to_decoder() -> None:
     pts, jac = model.decoder(torch.rand(4, 5, 2), codes, jacobian=True)
     assert pts.shape == (3, 4, 5, 3)
     assert jac.shape == (3, 4, 5, 3, 2)
+
+
+def test_geodesic_nearest_keeps_to_one_arm_of_a_hairpin() -> None:
+    """Two parallel strips 0.1 apart, joined at one end by a half cylinder:
+    the 300 points nearest the free end of one strip in space include the
+    other strip; along the surface they do not."""
+    from solver.model import geodesic_nearest
+
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0, 1, 6000)  # along the strips: 1.2 + 1.2 + the bend pi * 0.05
+    w = rng.uniform(0, 0.2, 6000)
+    length, bend = 1.2, math.pi * 0.05
+    total = 2 * length + bend
+    t = s * total
+    x = np.where(t < length, t, np.where(t < length + bend, length, 2 * length + bend - t))
+    angle = np.clip((t - length) / 0.05, 0, math.pi)
+    x = np.where((t >= length) & (t < length + bend), length + 0.05 * np.sin(angle), x)
+    y = np.where(t < length, 0.0, np.where(t < length + bend, 0.05 - 0.05 * np.cos(angle), 0.1))
+    points = np.stack([x, y, w], axis=1)
+    source = np.array([int(np.argmin(np.linalg.norm(points - [0.0, 0.0, 0.1], axis=1)))])
+    along = geodesic_nearest(points, source, 300)[0]
+    _, near = cKDTree(points).query(points[source[0]], k=300)
+    assert (points[near, 1] > 0.05).any()  # the other arm, 0.1 away in space
+    assert (points[along, 1] < 1e-9).all()  # only the source's own strip
+    assert np.linalg.norm(points[along] - points[source[0]], axis=1).max() < 0.3
