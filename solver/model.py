@@ -242,7 +242,15 @@ def geodesic_nearest(points: np.ndarray, sources: np.ndarray, k: int,
     from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
 
+    points = np.asarray(points, dtype=np.float64)
+    sources = np.asarray(sources)
     n = len(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {points.shape}")
+    if sources.ndim != 1 or len(sources) == 0 or sources.min() < 0 or sources.max() >= n:
+        raise ValueError(f"sources must be a non-empty (S,) of indices below {n}")
+    if not 1 <= k <= n:
+        raise ValueError(f"k must be in [1, {n}], got {k}")
     tree = cKDTree(points)
     dist, idx = tree.query(points, k=min(neighbours + 1, n))
     limit = 5.0 * np.median(dist[:, 1])

@@ -269,3 +269,7 @@ def test_geodesic_nearest_keeps_to_one_arm_of_a_hairpin() -> None:
     assert (points[near, 1] > 0.05).any()  # the other arm, 0.1 away in space
     assert (points[along, 1] < 1e-9).all()  # only the source's own strip
     assert np.linalg.norm(points[along] - points[source[0]], axis=1).max() < 0.3
+    with pytest.raises(ValueError, match="k must be"):
+        geodesic_nearest(points, source, len(points) + 1)
+    with pytest.raises(ValueError, match="sources"):
+        geodesic_nearest(points, np.array([len(points)]), 5)
