@@ -258,7 +258,9 @@ def geodesic_nearest(points: np.ndarray, sources: np.ndarray, k: int,
     rows = np.repeat(np.arange(n), idx.shape[1])[keep.ravel()]
     graph = coo_matrix((dist[keep], (rows, idx[keep])), shape=(n, n)).tocsr()
     along = dijkstra(graph, directed=False, indices=sources)  # (S, N), inf if apart
-    euclid = np.linalg.norm(points[None, :, :] - points[sources][:, None, :], axis=-1)
-    # Unreachable points rank after every reachable one, by Euclidean distance.
-    order = np.where(np.isfinite(along), along, along[np.isfinite(along)].max() + euclid)
-    return np.argsort(order, axis=1)[:, :k]
+    reachable = np.isfinite(along)
+    if not reachable.all():
+        # Unreachable points rank after every reachable one, by Euclidean distance.
+        euclid = np.linalg.norm(points[None, :, :] - points[sources][:, None, :], axis=-1)
+        along = np.where(reachable, along, along[reachable].max() + euclid)
+    return np.argsort(along, axis=1)[:, :k]

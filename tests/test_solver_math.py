@@ -258,9 +258,9 @@ def test_geodesic_nearest_keeps_to_one_arm_of_a_hairpin() -> None:
     length, bend = 1.2, math.pi * 0.05
     total = 2 * length + bend
     t = s * total
-    x = np.where(t < length, t, np.where(t < length + bend, length, 2 * length + bend - t))
     angle = np.clip((t - length) / 0.05, 0, math.pi)
-    x = np.where((t >= length) & (t < length + bend), length + 0.05 * np.sin(angle), x)
+    x = np.where(t < length, t, np.where(t < length + bend, length + 0.05 * np.sin(angle),
+                                         2 * length + bend - t))
     y = np.where(t < length, 0.0, np.where(t < length + bend, 0.05 - 0.05 * np.cos(angle), 0.1))
     points = np.stack([x, y, w], axis=1)
     source = np.array([int(np.argmin(np.linalg.norm(points - [0.0, 0.0, 0.1], axis=1)))])
