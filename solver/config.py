@@ -126,8 +126,10 @@ _FAST: dict[str, Any] = {
     # rotated copies (3-4x the cost of a step) are off; the paper preset keeps them.
     "alpha_rigid": 0.0,
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
-    # 2k / 6k / 9k); 9,000 fit in the 10 minutes on 2 cores with the savings below.
-    "iterations": 9000,
+    # 2k / 6k / 9k; seeds 0-2 with the squares fitted along the surface 96.08,
+    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k); 12,000 fit in the
+    # 10 minutes on 2 cores with the savings below.
+    "iterations": 12000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
     # then trains together at the full rate for longer (walking_cat AUC 94.31 and
     # 94.34 -> 94.54 and 95.28 for seeds 0 and 1, rotated 94.60 -> 95.03,
@@ -146,7 +148,7 @@ _FAST: dict[str, Any] = {
     # Metric consistency x 10 holds the curved patches' neighbouring frames together.
     "alpha_mc": 1.0,
     # The window starts widening at 5% and gains a frame every 105 steps: on
-    # walking_cat it covers the sequence at 40%, on ama_crane (175 frames) at 65%.
+    # walking_cat it covers the sequence at 31%, on ama_crane (175 frames) at 65%.
     "progressive_start": 0.05,
     "progressive_frame_steps": 105,
     # A hinge on jumps: the same (patch, u, v) may move between a pair's frames

@@ -262,7 +262,7 @@ BAD_UPLOADS = {
     "bad iterations": ({"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations": -5})},
                        422),
     # 3 frames x 100,000 steps a frame is above the server's limit (the default
-    # 9,000 iterations are not).
+    # 12,000 iterations are not).
     "too many steps for its frames": (
         {"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations_per_frame": 100_000})},
         422),
