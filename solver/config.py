@@ -127,8 +127,8 @@ _FAST: dict[str, Any] = {
     "alpha_rigid": 0.0,
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k; seeds 0-2 with the squares fitted along the surface 96.08,
-    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k); 12,000 fit in the
-    # 10 minutes on 2 cores with the savings below.
+    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 9-13
+    # minutes on 2 cores with the savings below, by the machine (9,000: 7-10).
     "iterations": 12000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
     # then trains together at the full rate for longer (walking_cat AUC 94.31 and
