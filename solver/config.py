@@ -127,8 +127,9 @@ _FAST: dict[str, Any] = {
     "alpha_rigid": 0.0,
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k; seeds 0-2 with the squares fitted along the surface 96.08,
-    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 9-13
-    # minutes on 2 cores with the savings below, by the machine (9,000: 7-10).
+    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 11-13
+    # minutes on 2 cores of the machines measured (677 s with bfloat16 below,
+    # 771 s in float32); 16,000 would gain 0.3 more.
     "iterations": 12000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
     # then trains together at the full rate for longer (walking_cat AUC 94.31 and
@@ -160,6 +161,11 @@ _FAST: dict[str, Any] = {
     # seeds broke where legs cross (walking_cat seeds 0-3: 95.71, 95.72, 86.94,
     # 89.93 -> 96.08, 96.44, 93.82, 96.26).
     "geodesic_patches": True,
+    # The networks' matrix products in bfloat16 where the CPU has bfloat16
+    # instructions (AMX, AVX512-BF16), float32 elsewhere and on GPUs: a step is
+    # 18% cheaper, the accuracy the same (walking_cat seeds 0-2 96.73, 96.93,
+    # 95.66 -> 97.07, 96.59, see docs/SOLVER.md; ama_crane 94.32 -> 95.37).
+    "precision": "auto",
 }
 
 # The published settings (Bednarik et al., TPAMI; the supplementary's table).
