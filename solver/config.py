@@ -164,7 +164,8 @@ _FAST: dict[str, Any] = {
     # The networks' matrix products in bfloat16 where the CPU has bfloat16
     # instructions (AMX, AVX512-BF16), float32 elsewhere and on GPUs: a step is
     # 18% cheaper, the accuracy the same (walking_cat seeds 0-2 96.73, 96.93,
-    # 95.66 -> 97.07, 96.59, see docs/SOLVER.md; ama_crane 94.32 -> 95.37).
+    # 95.66 -> 97.07, 96.59, 95.76; rotated 96.88 -> 96.53; ama_crane 94.32 ->
+    # 95.37; docs/SOLVER.md, twelfth round).
     "precision": "auto",
 }
 
