@@ -14,6 +14,9 @@ torch (cKDTree would need a device round trip per step).
 
 from __future__ import annotations
 
+import functools
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -32,22 +35,44 @@ class FrameNeighbours:
         on_cpu = all(c.device.type == "cpu" for c in clouds)
         self.trees = [cKDTree(c.numpy()) for c in clouds] if on_cpu else None
 
-    def nearest(self, points: torch.Tensor, frame_ids: np.ndarray) -> torch.Tensor:
-        """(B, M, 3) points of frames frame_ids (B,) -> (B, M, 3) their nearest
-        input points (no gradient)."""
+    def nearest_indices(self, points: torch.Tensor, frame_ids: np.ndarray
+                        ) -> list[torch.Tensor]:
+        """(B, M, 3) points of frames frame_ids (B,) -> B int64 tensors (M,),
+        the indices of their nearest input points in each frame's cloud."""
         if points.ndim != 3 or points.shape[0] != len(frame_ids):
             raise ValueError(f"points must be (B, M, 3) with B={len(frame_ids)}, "
                              f"got {tuple(points.shape)}")
         query = points.detach()
-        out = []
-        for b, k in enumerate(frame_ids):
-            cloud = self.clouds[int(k)]
-            if self.trees is not None:
-                _, idx = self.trees[int(k)].query(query[b].numpy())
-                out.append(cloud[torch.from_numpy(idx)])
-            else:
-                out.append(cloud[_brute_force_nearest(query[b], cloud)])
-        return torch.stack(out)
+        if self.trees is None:
+            return [_brute_force_nearest(query[b], self.clouds[int(k)])
+                    for b, k in enumerate(frame_ids)]
+        queries = [(self.trees[int(k)], query[b].numpy()) for b, k in enumerate(frame_ids)]
+        threads = torch.get_num_threads()
+        if threads > 1 and len(queries) > 1:
+            # cKDTree.query releases the GIL: the frames' lookups run side by side
+            # on torch's threads (a pool kept per thread count; its own `workers`
+            # option starts threads per call, slower on a few hundred points).
+            results = list(_pool(threads).map(_query_indices, queries))
+        else:
+            results = [_query_indices(item) for item in queries]
+        return [torch.from_numpy(idx) for idx in results]
+
+    def nearest(self, points: torch.Tensor, frame_ids: np.ndarray) -> torch.Tensor:
+        """(B, M, 3) points of frames frame_ids (B,) -> (B, M, 3) their nearest
+        input points (no gradient)."""
+        indices = self.nearest_indices(points, frame_ids)
+        return torch.stack([self.clouds[int(k)][idx] for k, idx in zip(frame_ids, indices,
+                                                                        strict=True)])
+
+
+def _query_indices(item: tuple[cKDTree, np.ndarray]) -> np.ndarray:
+    tree, points = item
+    return tree.query(points)[1]
+
+
+@functools.cache
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="nearest")
 
 
 def cloud_motion(clouds: list[np.ndarray], quantile: float = 0.95,

@@ -113,6 +113,9 @@ class Trainer:
             [{"params": others, "scale": 1.0},
              {"params": offsets, "scale": config.frame_offset_lr_scale}],
             lr=config.learning_rate,
+            # One kernel per operation over all the tensors (the default on GPUs):
+            # on the CPU too the same numbers as the per-tensor loop, and cheaper.
+            foreach=True,
         )
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]

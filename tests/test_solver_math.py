@@ -177,6 +177,28 @@ def test_chamfer_with_dense_nearest_points() -> None:
         chamfer(p, sample[ids], looked_up[:, :5])
 
 
+def test_nearest_lookups_side_by_side_match_one_by_one() -> None:
+    """With several torch threads the frames' k-d tree queries run in a pool:
+    the same indices as one after the other."""
+    rng = np.random.default_rng(4)
+    clouds = [torch.tensor(rng.normal(size=(300, 3)).astype(np.float32)) for _ in range(4)]
+    neighbours = FrameNeighbours(clouds)
+    query = torch.tensor(rng.normal(size=(6, 50, 3)).astype(np.float32))
+    ids = np.array([3, 0, 1, 1, 2, 3])
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        serial = neighbours.nearest_indices(query, ids)
+        torch.set_num_threads(2)
+        pooled = neighbours.nearest_indices(query, ids)
+    finally:
+        torch.set_num_threads(threads)
+    for b, k in enumerate(ids):
+        expected = cKDTree(clouds[k].numpy()).query(query[b].numpy())[1]
+        np.testing.assert_array_equal(serial[b].numpy(), expected)
+        np.testing.assert_array_equal(pooled[b].numpy(), expected)
+
+
 def test_jump_hinge_is_free_below_the_allowance() -> None:
     """Moves within a pair's allowance cost nothing; beyond it, the squared excess."""
     a = torch.zeros(2, 4, 3)
