@@ -15,6 +15,7 @@ torch (cKDTree would need a device round trip per step).
 from __future__ import annotations
 
 import functools
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -73,6 +74,10 @@ def _query_indices(item: tuple[cKDTree, np.ndarray]) -> np.ndarray:
 @functools.cache
 def _pool(threads: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="nearest")
+
+
+# A forked child (a prefork Celery worker) has none of its parent's pool threads.
+os.register_at_fork(after_in_child=_pool.cache_clear)
 
 
 def cloud_motion(clouds: list[np.ndarray], quantile: float = 0.95,

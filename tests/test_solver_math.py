@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import os
+import time
 
 import numpy as np
 import pytest
 import torch
 from scipy.spatial import cKDTree
 
+from solver import nearest as nearest_module
 from solver.losses import (
     chamfer,
     determinant,
@@ -197,6 +200,38 @@ def test_nearest_lookups_side_by_side_match_one_by_one() -> None:
         expected = cKDTree(clouds[k].numpy()).query(query[b].numpy())[1]
         np.testing.assert_array_equal(serial[b].numpy(), expected)
         np.testing.assert_array_equal(pooled[b].numpy(), expected)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_nearest_lookups_in_a_forked_child() -> None:
+    """A forked child (a prefork Celery worker) starts its own lookup pool: its
+    parent's pool threads do not exist there."""
+    rng = np.random.default_rng(5)
+    neighbours = FrameNeighbours([torch.tensor(rng.normal(size=(200, 3)).astype(np.float32))
+                                  for _ in range(3)])
+    query = torch.tensor(rng.normal(size=(3, 20, 3)).astype(np.float32))
+    ids = np.array([0, 1, 2])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        expected = neighbours.nearest(query, ids)  # creates the parent's pool
+        pid = os.fork()
+        if pid == 0:  # the child: exit 0 only with a fresh pool and the same answer
+            fresh = nearest_module._pool.cache_info().currsize == 0
+            same = torch.equal(neighbours.nearest(query, ids), expected)
+            os._exit(0 if fresh and same else 1)
+        for _ in range(200):
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            pytest.fail("the forked child's lookup hung")
+    finally:
+        torch.set_num_threads(threads)
+    assert os.waitstatus_to_exitcode(status) == 0
 
 
 def test_jump_hinge_is_free_below_the_allowance() -> None:
