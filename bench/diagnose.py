@@ -4,6 +4,9 @@ Scores the EVALUATION.md pairs split by frame gap |A - B|, the "self pairs"
 A = B (what the fit and the 3,125-point resolution alone cost: no method can
 do better on the other pairs), the share of gross errors (above the largest
 AUC threshold, sqrt(0.02)), and the atlas patches those errors go through.
+Then the coverage: the error by how far each vertex of A lies from the
+nearest of A's 3,125 predicted points (a vertex in a gap between patches
+matches a far point), and the atlas's area against the ground truth's.
 
     python bench/accuracy.py walking_cat --keep /tmp/rec
     python bench/diagnose.py /tmp/rec walking_cat
@@ -13,6 +16,7 @@ AUC threshold, sqrt(0.02)), and the atlas patches those errors go through.
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -52,12 +56,17 @@ def main() -> None:
         j, k = atlas_transfer(pred_trees[a], gt[a], predicted[b], gt_trees[b])
         return np.linalg.norm(gt[b][k] - gt[b], axis=1), patch[j]
 
+    def coverage(a: int) -> np.ndarray:
+        """(V,) distance from each vertex of A to the nearest predicted point of A."""
+        return pred_trees[a].query(gt[a])[0]
+
     bins = [(1, 1), (2, 5), (6, 15), (16, len(gt))]
     by_gap: dict[tuple[int, int], list[np.ndarray]] = {b: [] for b in bins}
-    everything, gross_patch = [], []
+    everything, gross_patch, covered = [], [], []
     for a, b in draw_pairs(len(gt), args.pairs):
         err, via = errors(int(a), int(b))
         everything.append(err)
+        covered.append(coverage(int(a)))
         gross_patch.append(via[err > GROSS])
         gap = abs(int(a) - int(b))
         by_gap[next(r for r in bins if r[0] <= gap <= r[1])].append(err)
@@ -88,6 +97,46 @@ def main() -> None:
         top = np.argsort(-counts)[:5]
         print("  through patches: " + ", ".join(
             f"{p}: {counts[p] / counts.sum() * 100:.0f}%" for p in top if counts[p]))
+    print_coverage(err, np.concatenate(covered))
+    surface = args.output / "surface.npz"
+    if surface.exists():
+        with np.load(surface) as data:
+            grid = data["grid"].astype(np.float64)
+        with np.load(DATA / f"{args.sequence}.npz") as data:
+            faces = data["faces"]
+        atlas = np.mean([grid_area(g) for g in grid])
+        truth = np.mean([mesh_area(v, faces) for v in gt])
+        print(f"atlas area {atlas:.3f} (the surface grids), ground truth {truth:.3f}: "
+              f"{atlas / truth * 100:.0f}%, mean over frames")
+
+
+def print_coverage(err: np.ndarray, covered: np.ndarray) -> None:
+    """The scored matches by coverage: err and covered (M,), each match's error
+    and the distance from its vertex of A to the nearest predicted point of A."""
+    print(f"\ncoverage (vertex of A to the nearest predicted point of A): mean "
+          f"{covered.mean() * 1e3:.1f}, p90 {np.percentile(covered, 90) * 1e3:.1f} (x 1e3)")
+    print(f"{'coverage (x 1e3)':<22}{'matches':>8}{'sL2':>8}{'AUC':>8}")
+    edges = [0.0, 0.005, 0.01, 0.015, 0.02, np.inf]
+    for lo, hi in itertools.pairwise(edges):
+        inside = (covered >= lo) & (covered < hi)
+        if inside.any():
+            label = f"{lo * 1e3:.0f}-{hi * 1e3:.0f}" if np.isfinite(hi) else f"{lo * 1e3:.0f}+"
+            print(f"{label:<22}{inside.mean() * 100:7.1f}%{err[inside].mean() * 1e3:8.2f}"
+                  f"{auc(err[inside]):8.2f}")
+
+
+def grid_area(grid: np.ndarray) -> float:
+    """Area of one frame's atlas from its surface grids (P, R, R, 3): two
+    triangles per grid cell."""
+    a, b, c, d = grid[:, :-1, :-1], grid[:, 1:, :-1], grid[:, :-1, 1:], grid[:, 1:, 1:]
+    return float(0.5 * (np.linalg.norm(np.cross(b - a, c - a), axis=-1)
+                        + np.linalg.norm(np.cross(b - d, c - d), axis=-1)).sum())
+
+
+def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Area of a triangle mesh, vertices (V, 3) and faces (F, 3)."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
 
 
 if __name__ == "__main__":

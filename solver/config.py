@@ -127,9 +127,9 @@ _FAST: dict[str, Any] = {
     "alpha_rigid": 0.0,
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k; seeds 0-2 with the squares fitted along the surface 96.08,
-    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 11-13
-    # minutes on 2 cores of the machines measured (677 s with bfloat16 below,
-    # 771 s in float32), about 23 on a 2.0 GHz Xeon without bfloat16
+    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 9-13
+    # minutes on 2 cores of the machines measured (558 and 677 s with bfloat16
+    # below, 771 s in float32), about 23 on a 2.0 GHz Xeon without bfloat16
     # instructions (by its step cost); 16,000 would gain 0.3 more.
     "iterations": 12000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
