@@ -105,7 +105,7 @@ def test_decoder_under_bfloat16_autocast_keeps_float32_coordinates() -> None:
     assert (low - exact).abs().max() < 2e-2 * mlp_size  # bfloat16: 8 bits of mantissa
     assert (low - exact).abs().max() > 0  # the products did run in bfloat16
     torch.testing.assert_close(low_jac, exact_jac, rtol=5e-2,
-                               atol=5e-2 * float(exact_jac.abs().max()))
+                               atol=5e-2 * float(exact_jac.detach().abs().max()))
 
 
 def test_decoder_checks_shapes() -> None:
