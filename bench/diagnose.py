@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -29,6 +30,7 @@ from bench.accuracy import DATA, rotated
 from solver.evaluation import GROSS_ERROR as GROSS
 from solver.evaluation import atlas_transfer, draw_pairs, normalise_vertices
 from solver.evaluation import pck_auc as auc
+from solver.gltf import grid_mesh
 
 
 def main() -> None:
@@ -56,9 +58,8 @@ def main() -> None:
         j, k = atlas_transfer(pred_trees[a], gt[a], predicted[b], gt_trees[b])
         return np.linalg.norm(gt[b][k] - gt[b], axis=1), patch[j]
 
-    def coverage(a: int) -> np.ndarray:
-        """(V,) distance from each vertex of A to the nearest predicted point of A."""
-        return pred_trees[a].query(gt[a])[0]
+    # Per frame (V,): the distance from each vertex to the nearest predicted point.
+    coverage = [tree.query(g)[0] for tree, g in zip(pred_trees, gt, strict=True)]
 
     bins = [(1, 1), (2, 5), (6, 15), (16, len(gt))]
     by_gap: dict[tuple[int, int], list[np.ndarray]] = {b: [] for b in bins}
@@ -66,7 +67,7 @@ def main() -> None:
     for a, b in draw_pairs(len(gt), args.pairs):
         err, via = errors(int(a), int(b))
         everything.append(err)
-        covered.append(coverage(int(a)))
+        covered.append(coverage[int(a)])
         gross_patch.append(via[err > GROSS])
         gap = abs(int(a) - int(b))
         by_gap[next(r for r in bins if r[0] <= gap <= r[1])].append(err)
@@ -101,11 +102,12 @@ def main() -> None:
     surface = args.output / "surface.npz"
     if surface.exists():
         with np.load(surface) as data:
-            grid = data["grid"].astype(np.float64)
+            grid, uv_axis, patch_ok = data["grid"], data["uv_axis"], data["patch_ok"]
         with np.load(DATA / f"{args.sequence}.npz") as data:
             faces = data["faces"]
-        atlas = np.mean([grid_area(g) for g in grid])
-        truth = np.mean([mesh_area(v, faces) for v in gt])
+        atlas = np.mean([trimesh.Trimesh(*grid_mesh(g, uv_axis, patch_ok)[:2], process=False).area
+                         for g in grid])
+        truth = np.mean([trimesh.Trimesh(v, faces, process=False).area for v in gt])
         print(f"atlas area {atlas:.3f} (the surface grids), ground truth {truth:.3f}: "
               f"{atlas / truth * 100:.0f}%, mean over frames")
 
@@ -123,20 +125,6 @@ def print_coverage(err: np.ndarray, covered: np.ndarray) -> None:
             label = f"{lo * 1e3:.0f}-{hi * 1e3:.0f}" if np.isfinite(hi) else f"{lo * 1e3:.0f}+"
             print(f"{label:<22}{inside.mean() * 100:7.1f}%{err[inside].mean() * 1e3:8.2f}"
                   f"{auc(err[inside]):8.2f}")
-
-
-def grid_area(grid: np.ndarray) -> float:
-    """Area of one frame's atlas from its surface grids (P, R, R, 3): two
-    triangles per grid cell."""
-    a, b, c, d = grid[:, :-1, :-1], grid[:, 1:, :-1], grid[:, :-1, 1:], grid[:, 1:, 1:]
-    return float(0.5 * (np.linalg.norm(np.cross(b - a, c - a), axis=-1)
-                        + np.linalg.norm(np.cross(b - d, c - d), axis=-1)).sum())
-
-
-def mesh_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Area of a triangle mesh, vertices (V, 3) and faces (F, 3)."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
 
 
 if __name__ == "__main__":
