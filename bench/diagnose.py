@@ -47,6 +47,7 @@ def main() -> None:
 
     with np.load(DATA / f"{args.sequence}.npz") as data:
         gt = normalise_vertices(data["vertices"]).astype(np.float64)
+        faces = data["faces"]
     if args.variant == "rotated":
         gt = rotated(gt)
     with np.load(args.output / "reconstruction.npz") as rec:
@@ -103,8 +104,6 @@ def main() -> None:
     if surface.exists():
         with np.load(surface) as data:
             grid, uv_axis, patch_ok = data["grid"], data["uv_axis"], data["patch_ok"]
-        with np.load(DATA / f"{args.sequence}.npz") as data:
-            faces = data["faces"]
         atlas = np.mean([trimesh.Trimesh(*grid_mesh(g, uv_axis, patch_ok)[:2], process=False).area
                          for g in grid])
         truth = np.mean([trimesh.Trimesh(v, faces, process=False).area for v in gt])
