@@ -10,6 +10,8 @@ the rounds) and the ratio to the first configuration.
 
     python bench/step_cost.py walking_cat base: bf16:precision=bfloat16
     python bench/step_cost.py walking_cat --threads 1 base: all:metric_points=0
+    python bench/step_cost.py walking_cat --from-start --warmup 1300 base: \
+        full:skip_dead_encoder=false
 """
 
 from __future__ import annotations
@@ -54,6 +56,10 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1000, help="steps before timing")
     parser.add_argument("--steps", type=int, default=100, help="steps per timed round")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--from-start", action="store_true",
+                        help="warm up from step 0, not from where the window covers the "
+                             "sequence (the PointNet head dies within the first ~1,000 "
+                             "steps: for skip_dead_encoder, warm up past that)")
     args = parser.parse_args()
 
     import torch
@@ -70,11 +76,13 @@ def main() -> None:
         config = make_config("our", "fast", **overrides)
         trainer = Trainer(frames, config, torch.device("cpu"))
         # From where the window covers the whole sequence; warmed up near the surface.
-        trainer.state.iteration = int(config.progressive_end * config.iterations)
+        if not args.from_start:
+            trainer.state.iteration = int(config.progressive_end * config.iterations)
         started = time.monotonic()
         for _ in range(args.warmup):
             trainer.step()
-        print(f"{label}: warmed up in {time.monotonic() - started:.0f} s", file=sys.stderr)
+        print(f"{label}: warmed up in {time.monotonic() - started:.0f} s, encoder skipped "
+              f"from step {trainer.state.encoder_constant_from}", file=sys.stderr)
         trainers[label] = trainer
 
     times: dict[str, list[float]] = {label: [] for label in trainers}

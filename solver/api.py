@@ -234,6 +234,7 @@ def run_reconstruction(
         "points_per_frame": [len(f) for f in frames],
         "iterations": state.iteration,
         "optimisation_s": round(state.elapsed_s, 3),
+        "encoder_constant_from": state.encoder_constant_from,
         "wall_s": round(time.monotonic() - started, 3),
         "normalisation": {"centre": centre.tolist(), "scale": scale},
         "alignment": None if rotations is None else {

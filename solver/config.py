@@ -54,6 +54,7 @@ class SolverConfig:
     place_patches: bool = True  # start from flat squares spread over the middle frame
     geodesic_patches: bool = False  # each square fits the points nearest along the surface
     dense_nearest: bool = True  # atlas->input Chamfer term against the whole cloud (k-d tree)
+    skip_dead_encoder: bool = True  # once PointNet's head is dead on every frame, skip it
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     uv_gain: float = 1.0  # scale of the UV weights' initial bound (>1: curved patches)
@@ -67,6 +68,8 @@ class SolverConfig:
     points_per_frame: int = 1000  # input points drawn per frame per step
     atlas_points: int = 1000  # UV points sampled per frame per step (over all patches)
     metric_points: int = 0  # of those, the ones whose Jacobian enters the metric terms (0: all)
+    late_atlas_points: int = 0  # atlas_points from late_from on (0: atlas_points throughout)
+    late_from: float = 0.9  # fraction of iterations where late_atlas_points take over
     # Losses.
     alpha_mc: float = 0.1
     alpha_rigid: float = 0.1
@@ -140,6 +143,13 @@ _FAST: dict[str, Any] = {
     # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
     # AUC 67.3 at 6k steps, 77.9 at 15k).
     "iterations_per_frame": 170,
+    # Twice the atlas points for the last quarter of the run: the input-to-atlas
+    # term's samples lie closer, the atlas covers more of the surface (67% ->
+    # 74-76% of its area) and every pair of frames agrees better (walking_cat
+    # seeds 0, 1 96.73, 96.93 -> 97.20, 97.32 in float32, sixteenth round), for
+    # 10% more time. Dense samples all along gain as much but cost 45% more.
+    "late_atlas_points": 500,
+    "late_from": 0.75,
     # Jacobians (two extra passes through each patch MLP) on 10 UV points per
     # patch of the 25: the metric terms are satisfied anyway, a step is 15% cheaper.
     "metric_points": 100,
@@ -230,6 +240,8 @@ _HELP: dict[str, str] = {
     "geodesic_patches": "fit each starting square to the points nearest its centre along the "
                         "surface (a k-nearest graph), not in space",
     "dense_nearest": "Chamfer's atlas-to-input term looks up the whole cloud, not the drawn sample",
+    "skip_dead_encoder": "once the PointNet head's hidden ReLU is zero on every frame, skip the "
+                         "encoder (the same codes, cheaper steps)",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",
     "uv_gain": "scale of the UV weights' initial bound: above 1 the patches start curved and "
@@ -245,6 +257,8 @@ _HELP: dict[str, str] = {
     "pairs_per_step": "frame pairs per optimisation step",
     "points_per_frame": "input points drawn per frame per step",
     "atlas_points": "UV points sampled per frame per step, over all patches",
+    "late_atlas_points": "atlas points per frame from late_from on (0: atlas_points throughout)",
+    "late_from": "fraction of iterations where late_atlas_points take over",
     "metric_points": "of the atlas points, how many carry Jacobians for the metric terms (0: all)",
     "alpha_mc": "weight of the metric-consistency loss",
     "alpha_rigid": "weight of L_rigid",
@@ -349,6 +363,10 @@ def _check(config: SolverConfig) -> None:
     metric_ok = config.n_patches <= config.metric_points <= config.atlas_points
     need(config.metric_points == 0 or metric_ok, "metric_points",
          "0 (all) or between n_patches and atlas_points")
+    need(config.late_atlas_points == 0
+         or max(config.n_patches, config.metric_points) <= config.late_atlas_points <= 100_000,
+         "late_atlas_points", "0 (off) or between n_patches (and metric_points) and 100,000")
+    need(0 <= config.late_from <= 1, "late_from", "a fraction in [0, 1]")
     need(config.jump_factor > 0, "jump_factor", "> 0")
     for name in ("alpha_mc", "alpha_rigid", "alpha_dsr", "alpha_jump"):
         need(getattr(config, name) >= 0, name, ">= 0")

@@ -19,6 +19,9 @@ class PointNetEncoder(nn.Module):
     """PointNet: a shared per-point MLP, max-pooling, and an MLP head.
 
     forward(points (B, N, 3)) -> codes (B, C).
+
+    With `constant` set (`is_dead` said so) it skips everything before the last
+    layer and gives what a dead head gives, that layer applied to zeros: its bias.
     """
 
     def __init__(self, widths: tuple[int, ...], code_size: int) -> None:
@@ -31,12 +34,24 @@ class PointNetEncoder(nn.Module):
         self.per_point = nn.Sequential(*layers[:-1])  # no ReLU before the max-pool
         self.head = nn.Sequential(nn.ReLU(), nn.Linear(last, code_size), nn.ReLU(),
                                   nn.Linear(code_size, code_size))
+        self.constant = False
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+        last = self.head[-1]
+        if self.constant:
+            return last(points.new_zeros(points.shape[0], last.in_features))
         features = self.per_point(points).max(dim=1).values
         return self.head(features)
+
+    @torch.no_grad()
+    def is_dead(self, clouds: list[torch.Tensor]) -> bool:
+        """Whether the head's hidden ReLU is zero for every cloud (each (N_k, 3)):
+        then the code is the last layer's bias whatever the input, and nothing
+        before that layer gets a gradient."""
+        return all(bool((self.head[1](self.head[0](self.per_point(cloud).max(dim=0).values))
+                         <= 0).all()) for cloud in clouds)
 
 
 class AtlasDecoder(nn.Module):

@@ -30,6 +30,12 @@ from solver.nearest import FrameNeighbours, cloud_motion
 from solver.rigid import random_rigid
 from solver.schedule import FrameSampler
 
+# The dead-encoder check (`Trainer._check_encoder`): every this many steps, on up
+# to this many points of each frame, this many dead checks in a row.
+DEAD_CHECK_EVERY = 100
+DEAD_CHECK_POINTS = 1000
+DEAD_CHECKS = 3
+
 
 class Cancelled(Exception):
     """The run was stopped by its should_stop callback (a checkpoint was written)."""
@@ -42,6 +48,8 @@ class TrainingState:
     iteration: int = 0
     elapsed_s: float = 0.0
     history: list[dict] = field(default_factory=list)
+    encoder_dead_checks: int = 0  # checks in a row that found the PointNet head dead
+    encoder_constant_from: int | None = None  # the step from which it is skipped
 
 
 def resolve_device(name: str) -> torch.device:
@@ -170,13 +178,18 @@ class Trainer:
         """One optimisation step; returns its losses (total, chamfer and the terms
         in use: metric, rigid, dsr), scalars in normalised units."""
         cfg = self.config
+        if (cfg.skip_dead_encoder and self.state.encoder_constant_from is None
+                and self.state.iteration % DEAD_CHECK_EVERY == 0 and self.state.iteration):
+            self._check_encoder()
         progress = self.state.iteration / max(cfg.iterations, 1)
         pairs = self.sampler.pairs(progress, cfg.pairs_per_step, self.rng)
         frame_ids = pairs.reshape(-1)  # i0, j0, i1, j1, ...
         self._warm_start_offsets(frame_ids)
         points = self.draw_points(frame_ids)  # (B, N, 3)
         batch = points.shape[0]
-        per_patch = max(cfg.atlas_points // cfg.n_patches, 1)
+        n_atlas = cfg.late_atlas_points if cfg.late_atlas_points and progress >= cfg.late_from \
+            else cfg.atlas_points
+        per_patch = max(n_atlas // cfg.n_patches, 1)
         uv = torch.rand(cfg.n_patches, per_patch, 2, generator=self.generator).to(self.device)
 
         use_rigid = cfg.alpha_rigid > 0 and cfg.rigid_copies > 1
@@ -247,6 +260,21 @@ class Trainer:
         self.optimiser.step()
         self.state.iteration += 1
         return {"total": float(total.detach()), **{k: float(v.detach()) for k, v in losses.items()}}
+
+    def _check_encoder(self) -> None:
+        """Skip the encoder from now on once its head has been dead on every frame
+        (`PointNetEncoder.is_dead`, on up to DEAD_CHECK_POINTS points of each,
+        evenly strided) DEAD_CHECKS checks in a row. The codes stay what they
+        were, the encoder's last bias still trains, and nothing before it had a
+        gradient; the step no longer pays for the per-point MLP (docs/SOLVER.md,
+        sixteenth round)."""
+        clouds = [f[:: max(1, len(f) // DEAD_CHECK_POINTS)] for f in self.frames]
+        with self.low_precision():
+            dead = self.model.encoder.is_dead(clouds)
+        self.state.encoder_dead_checks = self.state.encoder_dead_checks + 1 if dead else 0
+        if self.state.encoder_dead_checks >= DEAD_CHECKS:
+            self.model.encoder.constant = True
+            self.state.encoder_constant_from = self.state.iteration
 
     @torch.no_grad()
     def _warm_start_offsets(self, frame_ids: np.ndarray) -> None:
@@ -346,3 +374,4 @@ class Trainer:
         self.rng.bit_generator.state = payload["rng"]
         self.generator.set_state(payload["generator"])
         self.state = TrainingState(**payload["state"])
+        self.model.encoder.constant = self.state.encoder_constant_from is not None

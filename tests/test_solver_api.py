@@ -193,6 +193,66 @@ def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
         make_config("our", metric_points=3, **TINY)
 
 
+def test_late_atlas_points_take_over_at_late_from(sample) -> None:
+    import torch
+
+    from solver.optimize import Trainer, normalise_frames
+
+    frames, _, _ = normalise_frames(sample.frames)
+    config = make_config("our", iterations=10, pairs_per_step=2, late_atlas_points=400,
+                         late_from=0.5, **TINY)
+    trainer = Trainer(frames, config, torch.device("cpu"))
+    per_patch: list[int] = []
+    trainer.model.decoder.register_forward_pre_hook(
+        lambda module, args: per_patch.append(args[0].shape[-2]))
+    for _ in range(config.iterations):
+        trainer.step()
+    n_p = config.n_patches
+    assert per_patch == [200 // n_p] * 5 + [400 // n_p] * 5
+    with pytest.raises(ValueError, match="late_atlas_points"):
+        make_config("our", late_atlas_points=2, **TINY)
+    with pytest.raises(ValueError, match="late_from"):
+        make_config("our", late_from=1.5, **TINY)
+
+
+def test_a_dead_encoder_is_skipped_with_the_same_result(sample, tmp_path, monkeypatch) -> None:
+    """skip_dead_encoder: after DEAD_CHECKS checks in a row that find the head dead
+    the encoder is skipped, every parameter ends bit for bit as in a run that
+    computes it, a checkpoint keeps the skip, and a live encoder is never skipped."""
+    import torch
+
+    from solver import optimize
+    from solver.optimize import Trainer, normalise_frames
+
+    monkeypatch.setattr(optimize, "DEAD_CHECK_EVERY", 10)  # checks every 10 steps, not 100
+    frames, _, _ = normalise_frames(sample.frames)
+    frozen_at = optimize.DEAD_CHECK_EVERY * optimize.DEAD_CHECKS
+    runs = {}
+    for skip in (True, False):
+        config = make_config("our", iterations=frozen_at + 20, pairs_per_step=2,
+                             skip_dead_encoder=skip, **TINY)
+        trainer = Trainer(frames, config, torch.device("cpu"))
+        with torch.no_grad():
+            trainer.model.encoder.head[1].bias.fill_(-100.0)  # dead from the start
+        for _ in range(config.iterations):
+            trainer.step()
+        runs[skip] = trainer
+    on, off = runs[True], runs[False]
+    assert on.state.encoder_constant_from == frozen_at and on.model.encoder.constant
+    assert off.state.encoder_constant_from is None and not off.model.encoder.constant
+    for (name, a), b in zip(on.model.state_dict().items(), off.model.state_dict().values(),
+                            strict=True):
+        assert torch.equal(a, b), name
+    on.save(tmp_path / "checkpoint.pt")
+    resumed = Trainer(frames, on.config, torch.device("cpu"))
+    resumed.load(tmp_path / "checkpoint.pt")
+    assert resumed.model.encoder.constant
+    live = Trainer(frames, on.config, torch.device("cpu"))
+    for _ in range(optimize.DEAD_CHECKS):
+        live._check_encoder()
+    assert live.state.encoder_constant_from is None and not live.model.encoder.constant
+
+
 def test_bfloat16_precision_trains_and_is_checked(sample, tmp_path) -> None:
     """precision=bfloat16 (the networks' products in bfloat16) still fits:
     the Chamfer loss falls, the outputs are finite float32."""

@@ -124,6 +124,23 @@ def test_encoder_is_permutation_invariant() -> None:
         enc(torch.randn(50, 3))
 
 
+def test_a_dead_encoder_head_gives_its_last_bias() -> None:
+    """`is_dead` once the head's hidden ReLU is zero on every cloud; then the code
+    is the last layer's bias, and `constant` gives exactly that without the MLP."""
+    torch.manual_seed(3)
+    enc = PointNetEncoder((8, 16), code_size=32)
+    clouds = [torch.randn(40, 3), torch.randn(60, 3)]
+    assert not enc.is_dead(clouds)
+    with torch.no_grad():
+        enc.head[1].bias.fill_(-100.0)
+    assert enc.is_dead(clouds)
+    pts = torch.randn(3, 50, 3)
+    dead = enc(pts)
+    assert torch.equal(dead, enc.head[-1].bias.detach().expand(3, -1))
+    enc.constant = True
+    assert torch.equal(enc(pts), dead)
+
+
 def test_metric_tensor_of_a_known_map() -> None:
     # f(u, v) = (2u, 3v, uv): J = [[2, 0], [0, 3], [v, u]].
     u, v = 0.3, 0.7
