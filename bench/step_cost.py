@@ -11,7 +11,7 @@ the rounds) and the ratio to the first configuration.
     python bench/step_cost.py walking_cat base: bf16:precision=bfloat16
     python bench/step_cost.py walking_cat --threads 1 base: all:metric_points=0
     python bench/step_cost.py walking_cat --from-start --warmup 1300 base: \
-        full:skip_dead_encoder=false
+        skip:skip_dead_encoder=true
 """
 
 from __future__ import annotations

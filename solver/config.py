@@ -54,7 +54,7 @@ class SolverConfig:
     place_patches: bool = True  # start from flat squares spread over the middle frame
     geodesic_patches: bool = False  # each square fits the points nearest along the surface
     dense_nearest: bool = True  # atlas->input Chamfer term against the whole cloud (k-d tree)
-    skip_dead_encoder: bool = True  # once PointNet's head is dead on every frame, skip it
+    skip_dead_encoder: bool = False  # once PointNet's head is dead on every frame, skip it
     code_gain: float = 1.0  # scale of the code's initial weights (0: one atlas for all)
     output_gain: float = 0.1  # scale of the patch MLPs' initial last layer
     uv_gain: float = 1.0  # scale of the UV weights' initial bound (>1: curved patches)
@@ -133,7 +133,10 @@ _FAST: dict[str, Any] = {
     # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 9-13
     # minutes on 2 cores of the machines measured (558 and 677 s with bfloat16
     # below, 771 s in float32), about 23 on a 2.0 GHz Xeon without bfloat16
-    # instructions (by its step cost); 16,000 would gain 0.3 more.
+    # instructions (by its step cost); 16,000 would gain 0.3 more. Those times
+    # are before the late phase below (x1.10). `skip_dead_encoder` would make the
+    # steps after the first ~1,200 0.73-0.85 as costly, but it is off: it changes
+    # the trajectory, and with it the cat's seed 2 broke (sixteenth round).
     "iterations": 12000,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
     # then trains together at the full rate for longer (walking_cat AUC 94.31 and
@@ -241,7 +244,8 @@ _HELP: dict[str, str] = {
                         "surface (a k-nearest graph), not in space",
     "dense_nearest": "Chamfer's atlas-to-input term looks up the whole cloud, not the drawn sample",
     "skip_dead_encoder": "once the PointNet head's hidden ReLU is zero on every frame, skip the "
-                         "encoder (the same codes, cheaper steps)",
+                         "encoder (the same codes while it is dead, steps about a quarter "
+                         "cheaper; a slightly different trajectory)",
     "code_gain": "scale of the code's initial decoder weights (0: every frame starts alike)",
     "output_gain": "scale of the patch MLPs' initial last layer",
     "uv_gain": "scale of the UV weights' initial bound: above 1 the patches start curved and "
