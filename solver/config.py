@@ -130,14 +130,19 @@ _FAST: dict[str, Any] = {
     "alpha_rigid": 0.0,
     # The score still rises with steps (walking_cat AUC 90.4 / 93.0 / 94.3 at
     # 2k / 6k / 9k; seeds 0-2 with the squares fitted along the surface 96.08,
-    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k). 12,000 take 9-13
+    # 96.44, 93.82 at 9k -> 96.73, 96.93, 95.66 at 12k; seed 2 gives 87.17 with
+    # the seventeenth round's code). 12,000 take 9-13
     # minutes on 2 cores of the machines measured (558 and 677 s with bfloat16
     # below, 771 s in float32), about 23 on a 2.0 GHz Xeon without bfloat16
     # instructions (by its step cost); 16,000 would gain 0.3 more. Those times
-    # are before the late phase below (x1.10). `skip_dead_encoder` would make the
-    # steps after the first ~1,200 0.73-0.85 as costly, but it is off: it changes
-    # the trajectory, and with it the cat's seed 2 broke (sixteenth round).
+    # are before the late phase below (x1.10) and the dead-encoder skip; with
+    # both, 826 s on 2 threads of a 2-core AMD EPYC without bfloat16.
     "iterations": 12000,
+    # The PointNet head is dead on every frame from about step 1,000 (its code
+    # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
+    # for the same scores (walking_cat seeds 0-2 97.20, 97.32, 88.48 -> 97.22,
+    # 97.27, 88.48; seed 2 breaks either way, seventeenth round).
+    "skip_dead_encoder": True,
     # The learning rate falls late (paper: at 80% and 90%): the whole sequence
     # then trains together at the full rate for longer (walking_cat AUC 94.31 and
     # 94.34 -> 94.54 and 95.28 for seeds 0 and 1, rotated 94.60 -> 95.03,
