@@ -39,8 +39,10 @@ class PointNetEncoder(nn.Module):
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
-        last = self.head[-1]
         if self.constant:
+            # Zeros through the last layer, not its bias alone: its weight then gets
+            # the zero gradient a dead head gives it, so Adam treats it the same.
+            last = self.head[-1]
             return last(points.new_zeros(points.shape[0], last.in_features))
         features = self.per_point(points).max(dim=1).values
         return self.head(features)
