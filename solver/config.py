@@ -155,7 +155,9 @@ _FAST: dict[str, Any] = {
     # term's samples lie closer, the atlas covers more of the surface (67% ->
     # 74-76% of its area) and every pair of frames agrees better (walking_cat
     # seeds 0, 1 96.73, 96.93 -> 97.20, 97.32 in float32, sixteenth round), for
-    # 10% more time. Dense samples all along gain as much but cost 45% more.
+    # 10% more time; ama_crane seed 0 94.32 -> 94.61 with the skip too. Dense
+    # samples all along gain as much but cost 45% more; 1,000 late points gain
+    # 0.14-0.17 more for 15% more time, the rate of more steps (eighteenth round).
     "late_atlas_points": 500,
     "late_from": 0.75,
     # Jacobians (two extra passes through each patch MLP) on 10 UV points per
