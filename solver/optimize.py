@@ -265,12 +265,12 @@ class Trainer:
         """Skip the encoder from now on once its head has been dead on every frame
         (`PointNetEncoder.is_dead`, on up to DEAD_CHECK_POINTS points of each,
         evenly strided) DEAD_CHECKS checks in a row. The codes stay what they
-        were, the encoder's last bias still trains, and nothing before it had a
-        gradient; the step no longer pays for the per-point MLP (docs/SOLVER.md,
-        sixteenth round). The check samples the clouds, so a step's draw can
-        still wake the head where the encoder is computed (the cat's seed 0: 5
-        steps, 2,064-2,077): that is the skip's small difference in the numbers
-        (eighteenth round)."""
+        were, the encoder's last bias still trains, and nothing before it gets a
+        gradient while the head is dead; the step no longer pays for the
+        per-point MLP (docs/SOLVER.md, sixteenth round). The check samples the
+        clouds, so a step's own draw can still wake the head where the encoder
+        is computed (the cat's seed 0: 5 steps, 2,064-2,077): that is the
+        skip's small difference in the numbers (eighteenth round)."""
         clouds = [f[:: max(1, len(f) // DEAD_CHECK_POINTS)] for f in self.frames]
         with self.low_precision():
             dead = self.model.encoder.is_dead(clouds)
