@@ -136,7 +136,9 @@ _FAST: dict[str, Any] = {
     # below, 771 s in float32), about 23 on a 2.0 GHz Xeon without bfloat16
     # instructions (by its step cost); 16,000 would gain 0.3 more. Those times
     # are before the late phase below (x1.10) and the dead-encoder skip; with
-    # both, 826 s on 2 threads of a 2-core AMD EPYC without bfloat16.
+    # both, 826 s on 2 threads of a 2-core AMD EPYC without bfloat16 and 528 s
+    # on a Xeon with it; with the Chamfer's cheaper backward and 1,000 late
+    # atlas points, 576 s on that Xeon (nineteenth round).
     "iterations": 12000,
     # The PointNet head is dead on every frame from about step 1,000 (its code
     # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
@@ -151,14 +153,17 @@ _FAST: dict[str, Any] = {
     # Long sequences need steps per frame, not per run (ama_crane, 175 frames:
     # AUC 67.3 at 6k steps, 77.9 at 15k).
     "iterations_per_frame": 170,
-    # Twice the atlas points for the last quarter of the run: the input-to-atlas
-    # term's samples lie closer, the atlas covers more of the surface (67% ->
-    # 74-76% of its area) and every pair of frames agrees better (walking_cat
-    # seeds 0, 1 96.73, 96.93 -> 97.20, 97.32 in float32, sixteenth round), for
-    # 10% more time; ama_crane seed 0 94.32 -> 94.61 with the skip too. Dense
-    # samples all along gain as much but cost 45% more; 1,000 late points gain
-    # 0.14-0.17 more for 15% more time, the rate of more steps (eighteenth round).
-    "late_atlas_points": 500,
+    # Four times the atlas points for the last quarter of the run: the
+    # input-to-atlas term's samples lie closer, the atlas covers more of the
+    # surface (67% -> 74-80% of its area) and every pair of frames agrees
+    # better. 500 late points: walking_cat seeds 0, 1 96.73, 96.93 -> 97.20,
+    # 97.32 in float32 (sixteenth round), ama_crane seed 0 94.32 -> 94.61;
+    # 1,000: +0.13 to +0.17 more on each of six runs against the same run with
+    # 500 (eighteenth and nineteenth rounds), for 9-15% more time, which the
+    # Chamfer's cheaper backward pays for. Dense samples all along gain as
+    # much but cost 45% more; 1,000 from 60% of the run gain 0.14-0.42 over
+    # 500, for a fifth to a third more time (over 10 minutes on 2 cores).
+    "late_atlas_points": 1000,
     "late_from": 0.75,
     # Jacobians (two extra passes through each patch MLP) on 10 UV points per
     # patch of the 25: the metric terms are satisfied anyway, a step is 15% cheaper.

@@ -10,7 +10,7 @@ def chamfer(
     predicted: torch.Tensor,
     target: torch.Tensor,
     predicted_nearest: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Symmetric Chamfer distance with squared distances, per frame.
 
     Args:
@@ -18,26 +18,37 @@ def chamfer(
         target: (B, N, 3) input points.
         predicted_nearest: optional (B, M, 3), the input point nearest to each
             p_m looked up in a denser cloud than target (solver.nearest); the
-            first term then uses it instead of target.
+            first term then uses it instead of target, without gradient.
     Returns:
         loss (B,) = mean_m min_n |p_m - t_n|^2 + mean_n min_m |p_m - t_n|^2,
-        and nearest (B, M) int64: index of the target point nearest to each p_m.
+        and nearest (B, M) int64: index of the target point nearest to each p_m,
+        or None where predicted_nearest is given (that search is then skipped).
+
+    The nearest points are searched without autograd and the distances taken
+    again from the gathered points: the same loss and gradient (to both clouds)
+    as a minimum through the B x M x N matrix, whose backward then costs
+    nothing (a step 12-30% cheaper, docs/SOLVER.md nineteenth round).
     """
     if predicted.ndim != 3 or target.ndim != 3 or predicted.shape[0] != target.shape[0]:
         raise ValueError(f"need (B, M, 3) and (B, N, 3), got {predicted.shape}, {target.shape}")
-    # |p|^2 + |t|^2 - 2 p.t, clamped: cheaper than cdist's sqrt and exact enough.
-    sq = (
-        predicted.pow(2).sum(-1, keepdim=True)
-        + target.pow(2).sum(-1).unsqueeze(1)
-        - 2.0 * torch.bmm(predicted, target.transpose(1, 2))
-    ).clamp_min(0.0)
-    to_target, nearest = sq.min(dim=2)
-    if predicted_nearest is not None:
-        if predicted_nearest.shape != predicted.shape:
-            raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
-                             f"got {tuple(predicted_nearest.shape)}")
-        to_target = (predicted - predicted_nearest.detach()).pow(2).sum(-1)
-    to_predicted = sq.min(dim=1).values
+    if predicted_nearest is not None and predicted_nearest.shape != predicted.shape:
+        raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
+                         f"got {tuple(predicted_nearest.shape)}")
+    with torch.no_grad():
+        # |p|^2 + |t|^2 - 2 p.t, clamped: cheaper than cdist's sqrt, and only
+        # the order of the distances is used.
+        p, t = predicted.detach(), target.detach()
+        sq = (p.pow(2).sum(-1, keepdim=True) + t.pow(2).sum(-1).unsqueeze(1)
+              - 2.0 * torch.bmm(p, t.transpose(1, 2)))
+        of_target = sq.argmin(dim=1)  # (B, N): the atlas sample nearest to each t_n
+        nearest = sq.argmin(dim=2) if predicted_nearest is None else None
+    if nearest is not None:
+        predicted_nearest = torch.gather(target, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
+    else:
+        predicted_nearest = predicted_nearest.detach()
+    to_target = (predicted - predicted_nearest).pow(2).sum(-1)
+    closest = torch.gather(predicted, 1, of_target.unsqueeze(-1).expand(-1, -1, 3))
+    to_predicted = (closest - target).pow(2).sum(-1)
     return to_target.mean(dim=1) + to_predicted.mean(dim=1), nearest
 
 

@@ -182,7 +182,8 @@ def test_chamfer_with_dense_nearest_points() -> None:
     p = torch.tensor(rng.normal(size=(2, 30, 3)).astype(np.float32), requires_grad=True)
     ids = np.array([2, 0])
     looked_up = FrameNeighbours([torch.tensor(d) for d in dense]).nearest(p, ids)
-    loss, _ = chamfer(p, sample[ids], looked_up)
+    loss, nearest = chamfer(p, sample[ids], looked_up)
+    assert nearest is None  # the sample-side search is skipped
     for b, k in enumerate(ids):
         d_dense = ((p[b].detach().numpy()[:, None] - dense[k][None]) ** 2).sum(-1)
         d_sample = ((p[b].detach().numpy()[:, None] - dense[k][None, :40]) ** 2).sum(-1)
@@ -195,6 +196,30 @@ def test_chamfer_with_dense_nearest_points() -> None:
     torch.testing.assert_close(torch.tensor(dense[2])[idx], looked_up[0])
     with pytest.raises(ValueError, match="predicted_nearest"):
         chamfer(p, sample[ids], looked_up[:, :5])
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_chamfer_gradients_match_the_minimum_through_the_graph(dense: bool) -> None:
+    """The searches run without autograd and the distances are taken from the
+    gathered points: the loss and its gradients (to both clouds) are those of
+    the plain minimum over the whole distance matrix, with the looked-up
+    points (dense) held fixed."""
+    rng = np.random.default_rng(2)
+    p = torch.tensor(rng.normal(size=(3, 50, 3)), requires_grad=True)
+    t = torch.tensor(rng.normal(size=(3, 40, 3)), requires_grad=True)
+    looked_up = torch.tensor(rng.normal(size=(3, 50, 3))) if dense else None
+    loss, nearest = chamfer(p, t, looked_up)
+    grads = torch.autograd.grad(loss.sum(), (p, t))
+    d = ((p[:, :, None] - t[:, None]) ** 2).sum(-1)  # (B, M, N)
+    first = ((p - looked_up) ** 2).sum(-1) if dense else d.min(dim=2).values
+    reference = first.mean(1) + d.min(dim=1).values.mean(1)
+    expected = torch.autograd.grad(reference.sum(), (p, t))
+    torch.testing.assert_close(loss, reference, rtol=1e-12, atol=1e-12)
+    for got, want in zip(grads, expected, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    assert (nearest is None) == dense
+    if not dense:
+        torch.testing.assert_close(nearest, d.argmin(dim=2))
 
 
 def test_nearest_lookups_side_by_side_match_one_by_one() -> None:
