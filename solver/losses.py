@@ -27,7 +27,7 @@ def chamfer(
     The nearest points are searched without autograd and the distances taken
     again from the gathered points: the same loss and gradient (to both clouds)
     as a minimum through the B x M x N matrix, whose backward then costs
-    nothing (a step 12-30% cheaper, docs/SOLVER.md nineteenth round).
+    nothing (steps 10-15% cheaper, docs/SOLVER.md nineteenth round).
     """
     if predicted.ndim != 3 or target.ndim != 3 or predicted.shape[0] != target.shape[0]:
         raise ValueError(f"need (B, M, 3) and (B, N, 3), got {predicted.shape}, {target.shape}")
@@ -35,18 +35,18 @@ def chamfer(
         raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
                          f"got {tuple(predicted_nearest.shape)}")
     with torch.no_grad():
-        # |p|^2 + |t|^2 - 2 p.t, clamped: cheaper than cdist's sqrt, and only
-        # the order of the distances is used.
+        # |p|^2 + |t|^2 - 2 p.t: cheaper than cdist's sqrt; only the order of
+        # the distances is used.
         p, t = predicted.detach(), target.detach()
         sq = (p.pow(2).sum(-1, keepdim=True) + t.pow(2).sum(-1).unsqueeze(1)
               - 2.0 * torch.bmm(p, t.transpose(1, 2)))
         of_target = sq.argmin(dim=1)  # (B, N): the atlas sample nearest to each t_n
         nearest = sq.argmin(dim=2) if predicted_nearest is None else None
     if nearest is not None:
-        predicted_nearest = torch.gather(target, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
+        matched = torch.gather(target, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
     else:
-        predicted_nearest = predicted_nearest.detach()
-    to_target = (predicted - predicted_nearest).pow(2).sum(-1)
+        matched = predicted_nearest.detach()
+    to_target = (predicted - matched).pow(2).sum(-1)
     closest = torch.gather(predicted, 1, of_target.unsqueeze(-1).expand(-1, -1, 3))
     to_predicted = (closest - target).pow(2).sum(-1)
     return to_target.mean(dim=1) + to_predicted.mean(dim=1), nearest
