@@ -37,9 +37,8 @@ def chamfer(
     with torch.no_grad():
         # |p|^2 + |t|^2 - 2 p.t: cheaper than cdist's sqrt; only the order of
         # the distances is used.
-        p, t = predicted.detach(), target.detach()
-        sq = (p.pow(2).sum(-1, keepdim=True) + t.pow(2).sum(-1).unsqueeze(1)
-              - 2.0 * torch.bmm(p, t.transpose(1, 2)))
+        sq = (predicted.pow(2).sum(-1, keepdim=True) + target.pow(2).sum(-1).unsqueeze(1)
+              - 2.0 * torch.bmm(predicted, target.transpose(1, 2)))
         of_target = sq.argmin(dim=1)  # (B, N): the atlas sample nearest to each t_n
         nearest = sq.argmin(dim=2) if predicted_nearest is None else None
     if nearest is not None:
