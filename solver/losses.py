@@ -27,7 +27,8 @@ def chamfer(
     The nearest points are searched without autograd and the distances taken
     again from the gathered points: the same loss and gradient (to both clouds)
     as a minimum through the B x M x N matrix, whose backward then costs
-    nothing (steps 10-15% cheaper, docs/SOLVER.md nineteenth round).
+    nothing (steps 10-15% cheaper, docs/SOLVER.md nineteenth round). Each
+    search runs along the matrix's contiguous rows (twentieth round).
     """
     if predicted.ndim != 3 or target.ndim != 3 or predicted.shape[0] != target.shape[0]:
         raise ValueError(f"need (B, M, 3) and (B, N, 3), got {predicted.shape}, {target.shape}")
@@ -35,12 +36,17 @@ def chamfer(
         raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
                          f"got {tuple(predicted_nearest.shape)}")
     with torch.no_grad():
-        # |p|^2 + |t|^2 - 2 p.t: cheaper than cdist's sqrt; only the order of
-        # the distances is used.
-        sq = (predicted.pow(2).sum(-1, keepdim=True) + target.pow(2).sum(-1).unsqueeze(1)
-              - 2.0 * torch.bmm(predicted, target.transpose(1, 2)))
-        of_target = sq.argmin(dim=1)  # (B, N): the atlas sample nearest to each t_n
-        nearest = sq.argmin(dim=2) if predicted_nearest is None else None
+        # Only the order of the distances is used: for each t_n, the argmin over m
+        # of |p_m|^2 - 2 p_m.t_n (|t_n|^2 is the same for every m), one fused
+        # product laid out (B, N, M) so that the search runs along contiguous
+        # rows (a search down the columns of a (B, M, N) matrix cost 3-4 times
+        # as much); the same the other way where that term needs it.
+        of_target = torch.baddbmm(predicted.pow(2).sum(-1).unsqueeze(1), target,
+                                  predicted.transpose(1, 2), alpha=-2.0).argmin(dim=2)  # (B, N)
+        nearest = None
+        if predicted_nearest is None:
+            nearest = torch.baddbmm(target.pow(2).sum(-1).unsqueeze(1), predicted,
+                                    target.transpose(1, 2), alpha=-2.0).argmin(dim=2)  # (B, M)
     if nearest is not None:
         matched = torch.gather(target, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
     else:
