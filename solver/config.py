@@ -138,7 +138,8 @@ _FAST: dict[str, Any] = {
     # are before the late phase below (x1.10) and the dead-encoder skip; with
     # both, 826 s on 2 threads of a 2-core AMD EPYC without bfloat16 and 528 s
     # on a Xeon with it; with the Chamfer's cheaper backward and 1,000 late
-    # atlas points, 576 s on that Xeon (nineteenth round).
+    # atlas points, 576 s on that Xeon (nineteenth round); with the cheaper
+    # nearest-point search too, 955 s on that AMD EPYC (twentieth round).
     "iterations": 12000,
     # The PointNet head is dead on every frame from about step 1,000 (its code
     # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
@@ -159,10 +160,12 @@ _FAST: dict[str, Any] = {
     # better. 500 late points: walking_cat seeds 0, 1 96.73, 96.93 -> 97.20,
     # 97.32 in float32 (sixteenth round), ama_crane seed 0 94.32 -> 94.61;
     # 1,000: +0.13 to +0.17 more on each of six runs against the same run with
-    # 500 (eighteenth and nineteenth rounds), for 9-15% more time, which the
-    # Chamfer's cheaper backward pays for. Dense samples all along gain as
-    # much but cost 45% more; 1,000 from 60% of the run gain 0.14-0.42 over
-    # 500, for a fifth to a third more time (over 10 minutes on 2 cores).
+    # 500 (eighteenth and nineteenth rounds), for 9-15% more time on a
+    # bfloat16 CPU, which the Chamfer's cheaper backward pays for; in float32
+    # a late step costs 1.7 times one with 500 (twentieth round). Dense
+    # samples all along gain as much but cost 45% more; 1,000 from 60% of the
+    # run gain 0.14-0.42 over 500, for a fifth to a third more time (over 10
+    # minutes on 2 cores).
     "late_atlas_points": 1000,
     "late_from": 0.75,
     # Jacobians (two extra passes through each patch MLP) on 10 UV points per
