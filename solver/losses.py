@@ -36,17 +36,8 @@ def chamfer(
         raise ValueError(f"predicted_nearest must be {tuple(predicted.shape)}, "
                          f"got {tuple(predicted_nearest.shape)}")
     with torch.no_grad():
-        # Only the order of the distances is used: for each t_n, the argmin over m
-        # of |p_m|^2 - 2 p_m.t_n (|t_n|^2 is the same for every m), one fused
-        # product laid out (B, N, M) so that the search runs along contiguous
-        # rows (a search down the columns of a (B, M, N) matrix cost 3-4 times
-        # as much); the same the other way where that term needs it.
-        of_target = torch.baddbmm(predicted.pow(2).sum(-1).unsqueeze(1), target,
-                                  predicted.transpose(1, 2), alpha=-2.0).argmin(dim=2)  # (B, N)
-        nearest = None
-        if predicted_nearest is None:
-            nearest = torch.baddbmm(target.pow(2).sum(-1).unsqueeze(1), predicted,
-                                    target.transpose(1, 2), alpha=-2.0).argmin(dim=2)  # (B, M)
+        of_target = _nearest_index(target, predicted)  # (B, N)
+        nearest = _nearest_index(predicted, target) if predicted_nearest is None else None
     if nearest is not None:
         matched = torch.gather(target, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
     else:
@@ -55,6 +46,19 @@ def chamfer(
     closest = torch.gather(predicted, 1, of_target.unsqueeze(-1).expand(-1, -1, 3))
     to_predicted = (closest - target).pow(2).sum(-1)
     return to_target.mean(dim=1) + to_predicted.mean(dim=1), nearest
+
+
+def _nearest_index(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """(B, Q, 3), (B, C, 3) -> (B, Q) int64: the candidate nearest to each query.
+
+    Only the order of the distances is used: the argmin over c of
+    |x_c|^2 - 2 x_c.q (|q|^2 is the same for every c), one fused product laid
+    out (B, Q, C) so that the search runs along contiguous rows (a search down
+    the columns of a (B, C, Q) matrix cost 3-4 times as much, docs/SOLVER.md
+    twentieth round). Brute force: a few hundred to a thousand points a side.
+    """
+    return torch.baddbmm(candidates.pow(2).sum(-1).unsqueeze(1), queries,
+                         candidates.transpose(1, 2), alpha=-2.0).argmin(dim=2)
 
 
 def metric_tensor(jacobian: torch.Tensor) -> torch.Tensor:
