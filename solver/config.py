@@ -47,6 +47,8 @@ class SolverConfig:
     n_patches: int = 10
     code_size: int = 256
     encoder_widths: tuple[int, ...] = (64, 128, 256)
+    # fast: 3 hidden layers hold the fit; 2 lose 1.1-1.6 AUC on walking_cat, 4 of 128
+    # gain ~0.2 for 1.5x the products (docs/SOLVER.md, twenty-first round)
     decoder_widths: tuple[int, ...] = (128, 128, 128)
     frame_offsets: bool = True  # a learned code offset per frame on top of PointNet's
     frame_offset_lr_scale: float = 1.0  # their learning rate relative to the rest
