@@ -141,7 +141,9 @@ _FAST: dict[str, Any] = {
     # both, 826 s on 2 threads of a 2-core AMD EPYC without bfloat16 and 528 s
     # on a Xeon with it; with the Chamfer's cheaper backward and 1,000 late
     # atlas points, 576 s on that Xeon (nineteenth round); with the cheaper
-    # nearest-point search too, 955 s on that AMD EPYC (twentieth round).
+    # nearest-point search too, 955 s on that AMD EPYC (twentieth round); with
+    # 750 late atlas points and Jacobians on one UV point a patch, 519 s in
+    # float32 on 2 threads of a third-generation Zen EPYC (twenty-second round).
     "iterations": 12000,
     # The PointNet head is dead on every frame from about step 1,000 (its code
     # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
@@ -167,12 +169,16 @@ _FAST: dict[str, Any] = {
     # a late step costs 1.7 times one with 500 (twentieth round). Dense
     # samples all along gain as much but cost 45% more; 1,000 from 60% of the
     # run gain 0.14-0.42 over 500, for a fifth to a third more time (over 10
-    # minutes on 2 cores).
-    "late_atlas_points": 1000,
+    # minutes on 2 cores). 750 score as 1,000 on walking_cat seed 0 (97.41 in
+    # float32) and make the late quarter 0.74 of its time (twenty-second round).
+    "late_atlas_points": 750,
     "late_from": 0.75,
-    # Jacobians (two extra passes through each patch MLP) on 10 UV points per
-    # patch of the 25: the metric terms are satisfied anyway, a step is 15% cheaper.
-    "metric_points": 100,
+    # Jacobians (two extra passes through each patch MLP) on one UV point per
+    # patch of the 25, drawn anew each step: the metric terms are met as well
+    # (walking_cat seeds 0-3 float32 97.29, 97.41, 91.67 (a break), 96.97 (bfloat16)
+    # with 10 a patch -> 97.41, 97.31, 95.74, 97.03; rotated 97.23), and a float32
+    # step is 0.76-0.91 of one with 10 (twenty-first and twenty-second rounds).
+    "metric_points": 10,
     # Curved patches: the UV weights start at 11x the concatenated layer's bound
     # (about a layer's default for (u, v) alone), so the patches wrap the legs
     # instead of cutting through them (walking_cat CD 0.80 -> 0.55).
