@@ -142,8 +142,9 @@ _FAST: dict[str, Any] = {
     # on a Xeon with it; with the Chamfer's cheaper backward and 1,000 late
     # atlas points, 576 s on that Xeon (nineteenth round); with the cheaper
     # nearest-point search too, 955 s on that AMD EPYC (twentieth round); with
-    # 750 late atlas points and Jacobians on one UV point a patch, 519 s in
-    # float32 on 2 threads of a third-generation Zen EPYC (twenty-second round).
+    # 750 late atlas points and Jacobians on one UV point a patch, 519 and 623 s
+    # (the same run twice) in float32 on 2 threads of a third-generation Zen
+    # EPYC (twenty-second round).
     "iterations": 12000,
     # The PointNet head is dead on every frame from about step 1,000 (its code
     # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
