@@ -175,10 +175,11 @@ _FAST: dict[str, Any] = {
     "late_atlas_points": 750,
     "late_from": 0.75,
     # Jacobians (two extra passes through each patch MLP) on one UV point per
-    # patch of the 25, drawn anew each step: the metric terms are met as well
-    # (walking_cat seeds 0-3 float32 97.29, 97.41, 91.67 (a break), 96.97 (bfloat16)
-    # with 10 a patch -> 97.41, 97.31, 95.74, 97.03; rotated 97.23), and a float32
-    # step is 0.76-0.91 of one with 10 (twenty-first and twenty-second rounds).
+    # patch of its 25 (75 late), drawn anew each step: the metric terms are met
+    # as well. walking_cat seeds 0-3 with 10 a patch: 97.29, 97.41, 91.67 (a
+    # break), 96.97 (bfloat16); with one: 97.41, 97.31, 95.74, 97.03, rotated
+    # 96.89 (bfloat16) -> 97.23. A float32 step is 0.76-0.91 of one with 10
+    # (twenty-first and twenty-second rounds).
     "metric_points": 10,
     # Curved patches: the UV weights start at 11x the concatenated layer's bound
     # (about a layer's default for (u, v) alone), so the patches wrap the legs
