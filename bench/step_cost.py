@@ -6,17 +6,28 @@ stage where the window covers the whole sequence, and is warmed up so its
 atlas lies near the surface (the k-d tree lookups cost more far from it).
 Then rounds of steps are timed, the configurations taking turns, so the
 machine's noise falls on all of them alike. Prints ms per step (median over
-the rounds) and the ratio to the first configuration.
+the rounds) and the ratio to the first configuration. Unresolved, the fast
+preset's window ends at 75%, where its late phase (750 atlas points a frame)
+begins, so by default the steps timed are late ones; `--at 0.5` times an
+early step of the full window.
 
     python bench/step_cost.py walking_cat base: bf16:precision=bfloat16
     python bench/step_cost.py walking_cat --threads 1 base: all:metric_points=0
     python bench/step_cost.py walking_cat --from-start --warmup 1300 base: \
         skip:skip_dead_encoder=true
+    python bench/step_cost.py walking_cat --profile base:      # where a step's time goes
+    python bench/step_cost.py walking_cat --at 0.8 --profile base:   # a late-phase step
+
+--profile runs one more round of each configuration under cProfile and prints
+the functions with the most time of their own (torch's operators, the k-d
+tree queries, Python), as shares of that round.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import sys
 import time
 from pathlib import Path
@@ -60,6 +71,12 @@ def main() -> None:
                         help="warm up from step 0, not from where the window covers the "
                              "sequence (the PointNet head dies within the first ~1,000 "
                              "steps: for skip_dead_encoder, warm up past that)")
+    parser.add_argument("--at", type=float,
+                        help="start at this fraction of the iterations (default: where the "
+                             "window covers the sequence); past late_from the steps are the "
+                             "late phase's")
+    parser.add_argument("--profile", action="store_true",
+                        help="then profile one more round of each configuration")
     args = parser.parse_args()
 
     import torch
@@ -76,7 +93,9 @@ def main() -> None:
         config = make_config("our", "fast", **overrides)
         trainer = Trainer(frames, config, torch.device("cpu"))
         # From where the window covers the whole sequence; warmed up near the surface.
-        if not args.from_start:
+        if args.at is not None:
+            trainer.state.iteration = int(args.at * config.iterations)
+        elif not args.from_start:
             trainer.state.iteration = int(config.progressive_end * config.iterations)
         started = time.monotonic()
         for _ in range(args.warmup):
@@ -99,6 +118,25 @@ def main() -> None:
         median = float(np.median(values))
         rounds = " ".join(f"{v:.1f}" for v in values)
         print(f"{label:<12} {median:8.1f} {median / first:6.2f}   {rounds}")
+    if args.profile:
+        for label, trainer in trainers.items():
+            print_profile(label, trainer, args.steps)
+
+
+def print_profile(label: str, trainer, steps: int, top: int = 12) -> None:
+    """Profile `steps` steps of `trainer`; print the `top` functions by own time."""
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for _ in range(steps):
+        trainer.step()
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = stats.total_tt
+    rows = sorted(stats.stats.items(), key=lambda item: item[1][2], reverse=True)[:top]
+    print(f"\n{label}: {total / steps * 1e3:.1f} ms a step under the profiler; own time")
+    for (filename, line, name), (_, calls, own, _, _) in rows:
+        where = name if filename == "~" else f"{Path(filename).name}:{line}({name})"
+        print(f"  {own / total:6.1%}  {own / steps * 1e3:6.2f} ms  {calls // steps:>5}x  {where}")
 
 
 if __name__ == "__main__":
