@@ -20,7 +20,9 @@ early step of the full window.
 
 --profile runs one more round of each configuration under cProfile and prints
 the functions with the most time of their own (torch's operators, the k-d
-tree queries, Python), as shares of that round.
+tree queries, Python), as shares of that round. With more than one thread the
+k-d tree queries run in a pool, and show as the step's wait for it (the
+lock's `acquire`).
 """
 
 from __future__ import annotations
@@ -31,12 +33,16 @@ import pstats
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import prepare
+
+if TYPE_CHECKING:
+    from solver.optimize import Trainer
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, str]]:
@@ -92,7 +98,8 @@ def main() -> None:
         label, overrides = parse_variant(text)
         config = make_config("our", "fast", **overrides)
         trainer = Trainer(frames, config, torch.device("cpu"))
-        # From where the window covers the whole sequence; warmed up near the surface.
+        # From --at, or where the window covers the whole sequence; warmed up near
+        # the surface.
         if args.at is not None:
             trainer.state.iteration = int(args.at * config.iterations)
         elif not args.from_start:
@@ -123,7 +130,7 @@ def main() -> None:
             print_profile(label, trainer, args.steps)
 
 
-def print_profile(label: str, trainer, steps: int, top: int = 12) -> None:
+def print_profile(label: str, trainer: Trainer, steps: int, top: int = 12) -> None:
     """Profile `steps` steps of `trainer`; print the `top` functions by own time."""
     profiler = cProfile.Profile()
     profiler.enable()
