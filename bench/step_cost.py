@@ -73,11 +73,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1000, help="steps before timing")
     parser.add_argument("--steps", type=int, default=100, help="steps per timed round")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--from-start", action="store_true",
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--from-start", action="store_true",
                         help="warm up from step 0, not from where the window covers the "
                              "sequence (the PointNet head dies within the first ~1,000 "
                              "steps: for skip_dead_encoder, warm up past that)")
-    parser.add_argument("--at", type=float,
+    start.add_argument("--at", type=float,
                         help="start at this fraction of the iterations (default: where the "
                              "window covers the sequence); past late_from the steps are the "
                              "late phase's")
