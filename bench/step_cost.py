@@ -19,10 +19,9 @@ early step of the full window.
     python bench/step_cost.py walking_cat --at 0.8 --profile base:   # a late-phase step
 
 --profile runs one more round of each configuration under cProfile and prints
-the functions with the most time of their own (torch's operators, the k-d
-tree queries, Python), as shares of that round. With more than one thread the
-k-d tree queries run in a pool, and show as the step's wait for it (the
-lock's `acquire`).
+the functions with the most time of their own (torch's operators, Python),
+as shares of that round. The k-d tree queries run in a thread pool, and show
+as the step's wait for it (the lock's `acquire`).
 """
 
 from __future__ import annotations

@@ -132,8 +132,7 @@ class Trainer:
         # motion summed from i to j (path[k] = motion from frame 0 to frame k).
         self.motion_path = None
         if config.alpha_jump > 0:
-            trees = self.neighbours.trees if self.neighbours is not None else None
-            motion = cloud_motion(frames, trees=trees)
+            motion = cloud_motion(frames)
             self.motion_path = np.concatenate([[0.0], np.cumsum(motion)])
         self.sampler = FrameSampler(
             len(frames),

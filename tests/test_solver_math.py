@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_info
 
 from solver import nearest as nearest_module
 from solver.losses import (
@@ -223,8 +224,8 @@ def test_chamfer_gradients_match_the_minimum_through_the_graph(dense: bool) -> N
 
 
 def test_nearest_lookups_side_by_side_match_one_by_one() -> None:
-    """With several torch threads the frames' k-d tree queries run in a pool:
-    the same indices as one after the other."""
+    """The frames' k-d tree queries run in a pool of torch's thread count: on
+    one thread or two, the indices are scipy's cKDTree's."""
     rng = np.random.default_rng(4)
     clouds = [torch.tensor(rng.normal(size=(300, 3)).astype(np.float32)) for _ in range(4)]
     neighbours = FrameNeighbours(clouds)
@@ -242,6 +243,24 @@ def test_nearest_lookups_side_by_side_match_one_by_one() -> None:
         expected = cKDTree(clouds[k].numpy()).query(query[b].numpy())[1]
         np.testing.assert_array_equal(serial[b].numpy(), expected)
         np.testing.assert_array_equal(pooled[b].numpy(), expected)
+
+
+def test_nearest_lookup_pool_threads_run_openmp_on_one_thread() -> None:
+    """pykdtree's OpenMP loop runs on the pool thread alone (the pool is the
+    parallelism), while the caller's OpenMP and torch keep their threads."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        def openmp_threads() -> set[int]:
+            return {lib["num_threads"] for lib in threadpool_info()
+                    if lib["user_api"] == "openmp"}
+
+        inside = nearest_module._pool(2).submit(openmp_threads).result()
+        assert inside == {1}
+        assert torch.get_num_threads() == 2
+        assert max(openmp_threads()) >= 2
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
