@@ -144,7 +144,8 @@ _FAST: dict[str, Any] = {
     # nearest-point search too, 955 s on that AMD EPYC (twentieth round); with
     # 750 late atlas points and Jacobians on one UV point a patch, 519 and 623 s
     # (the same run twice) in float32 on 2 threads of a third-generation Zen
-    # EPYC (twenty-second round).
+    # EPYC (twenty-second round); with pykdtree's lookups, 327 s in bfloat16
+    # on 2 threads of a 2-core Xeon (404 s with cKDTree; twenty-fourth round).
     "iterations": 12000,
     # The PointNet head is dead on every frame from about step 1,000 (its code
     # is then a constant): skipping it makes the later steps 0.73-0.85 as costly,
