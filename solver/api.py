@@ -22,14 +22,19 @@ import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations, effective_window_end
-from solver.correspondence import CorrespondenceMaps
+from solver.correspondence import CorrespondenceMaps, project_to_grid, surface_points
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.reconstruction import Reconstruction
+from solver.refine import RefineSettings, refine_surface
 from solver.sequence import validate_frames
 
 __all__ = ["Cancelled", "PreparedInput", "Progress", "prepare_training", "run_reconstruction"]
 
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
+REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refine)
+# A prior for the refinement's time before it starts (for the ETA): seconds per
+# step and grid vertex of one frame, measured on one core of a 2-core Xeon.
+REFINE_SECONDS_PER_VERTEX_STEP = 1e-6
 
 
 @dataclass
@@ -179,9 +184,15 @@ def run_reconstruction(
     centre, scale = prepared.centre, prepared.scale
     rotations, translations = prepared.rotations, prepared.translations
 
+    refining = config.refine_iterations
+    total = config.iterations + refining
+    train_share = OPTIMISING_SHARE * (1 - REFINING_SHARE if refining else 1.0)
+    refine_prior = (REFINE_SECONDS_PER_VERTEX_STEP * refining * len(frames)
+                    * config.n_patches * config.mesh_resolution**2)
+
     def report_progress(stage: str, iteration: int, fraction: float, losses=None, eta=None):
         if progress is not None:
-            progress(Progress(stage, iteration, config.iterations, min(fraction, 1.0),
+            progress(Progress(stage, iteration, total, min(fraction, 1.0),
                               losses or {}, time.monotonic() - started, eta))
 
     report_progress("preparing", 0, 0.0)
@@ -196,15 +207,15 @@ def run_reconstruction(
     def on_log(iteration: int, losses: dict[str, float], elapsed: float) -> None:
         done = iteration - resumed_at
         rate = (time.monotonic() - resume_clock) / max(done, 1)
-        eta = rate * (config.iterations - iteration)
+        eta = rate * (config.iterations - iteration) + refine_prior
         report_progress("optimising", iteration,
-                        OPTIMISING_SHARE * iteration / config.iterations, losses, eta)
+                        train_share * iteration / config.iterations, losses, eta)
 
     _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
     state = trainer.run(on_log=on_log, should_stop=should_stop, checkpoint_path=checkpoint)
     trainer.save(checkpoint)
 
-    report_progress("sampling", state.iteration, OPTIMISING_SHARE)
+    report_progress("sampling", state.iteration, train_share)
     recon = Reconstruction(trainer.model, normalised, centre, scale, config, dev,
                            rotations, translations)
     patch_ok = recon.patch_ok()
@@ -212,11 +223,35 @@ def run_reconstruction(
         notes.append(f"collapsed patches dropped: {np.flatnonzero(~patch_ok).tolist()}")
     points, uv, patch = recon.scoring_sample(patch_ok)
     grid, uv_axis = recon.surface_grid()
-    maps = CorrespondenceMaps.from_frames(
-        [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
-    )
+    refinement = None
+    if refining:
+        _save_npz(outdir / "surface_unrefined.npz", grid=grid, uv_axis=uv_axis,
+                  patch_ok=patch_ok)
 
-    report_progress("writing", state.iteration, OPTIMISING_SHARE + 0.04)
+        def on_refine_log(step: int, losses: dict[str, float], elapsed: float) -> None:
+            eta = elapsed / step * (refining - step)
+            report_progress("refining", config.iterations + step,
+                            train_share + OPTIMISING_SHARE * REFINING_SHARE * step / refining,
+                            {f"refine_{k}": v for k, v in losses.items()}, eta)
+
+        settings = RefineSettings(iterations=refining, alpha_metric=config.refine_alpha_metric,
+                                  alpha_smooth=config.refine_alpha_smooth)
+        refined = refine_surface(grid, frames, patch_ok, scale, settings, seed=config.seed,
+                                 on_log=on_refine_log, log_every=config.log_every,
+                                 should_stop=should_stop)
+        grid = refined.grid
+        points = np.stack([surface_points(g, patch, uv) for g in grid])
+        maps = CorrespondenceMaps.from_frames(
+            [project_to_grid(grid[k], patch_ok, frames[k]) for k in range(len(frames))])
+        refinement = {"iterations": refining, "wall_s": round(refined.wall_s, 3),
+                      "alpha_metric": settings.alpha_metric,
+                      "alpha_smooth": settings.alpha_smooth, "history": refined.history}
+    else:
+        maps = CorrespondenceMaps.from_frames(
+            [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
+        )
+
+    report_progress("writing", total, OPTIMISING_SHARE + 0.04)
     _save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
     _save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
     _atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
@@ -241,6 +276,7 @@ def run_reconstruction(
             "rotations": rotations.tolist(), "translations": translations.tolist()},
         "patch_ok": patch_ok.tolist(),
         "history": state.history,
+        "refinement": refinement,
         "notes": notes,
     }
 
@@ -248,5 +284,5 @@ def run_reconstruction(
         tmp.write_text(json.dumps(report, indent=1))
 
     _atomic_write(outdir / "report.json", write_report)
-    report_progress("done", state.iteration, 1.0)
+    report_progress("done", total, 1.0)
     return report

@@ -65,7 +65,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         bar.set_description(p.stage, refresh=False)
         if bar.total != p.total:  # long sequences get more steps (iterations_per_frame)
             bar.total = p.total
-        if p.stage == "optimising":
+        if p.stage in ("optimising", "refining"):
             bar.update(p.iteration - bar.n)
             shown = {k: f"{v:.2e}" for k, v in p.losses.items() if k != "total"}
             bar.set_postfix(shown, refresh=False)

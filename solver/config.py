@@ -22,6 +22,7 @@ Presets:
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -88,6 +89,10 @@ class SolverConfig:
     progressive_initial_frames: int = 5
     progressive_frame_steps: int = 0  # >0: a frame joins every this many steps (end follows)
     target_area: float | None = None  # DSR total-area term, when known
+    # Refinement (solver.refine): the atlas's grids as meshes with one shared metric.
+    refine_iterations: int = 0  # 0: off
+    refine_alpha_metric: float = 1e-3
+    refine_alpha_smooth: float = 1e-3
     # Baselines (solver.baselines): nricp and cc.
     reference_frame: int = -1  # frame whose points are tracked through the sequence; -1: middle
     nricp_strategy: str = "direct"
@@ -201,6 +206,11 @@ _FAST: dict[str, Any] = {
     # seeds broke where legs cross (walking_cat seeds 0-3: 95.71, 95.72, 86.94,
     # 89.93 -> 96.08, 96.44, 93.82, 96.26).
     "geodesic_patches": True,
+    # The second stage (solver.refine, docs/refinement.md): the atlas's grids
+    # refined as explicit meshes against the clouds with one rest metric shared
+    # by all frames; walking_cat seeds 0 and 1 gain about +0.3 AUC and -1.8 sL2
+    # for about a minute on one thread.
+    "refine_iterations": 300,
     # The networks' matrix products in bfloat16 where the CPU has bfloat16
     # instructions (AMX, AVX512-BF16), float32 elsewhere and on GPUs: a step is
     # 18% cheaper, the accuracy the same (walking_cat seeds 0-2 96.73, 96.93,
@@ -251,6 +261,11 @@ _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
            "code_size": 256, "decoder_widths": (256, 256, 128), "learning_rate": 1e-3,
            "iterations": 3000, "pairs_per_step": 4, "iterations_per_frame": 0},
 }
+
+# The baselines as published: no refinement stage (it stays available to the
+# atlas baselines as an override).
+for _baseline in ("atlasnet", "dsr", "nricp", "cc"):
+    _METHOD_DEFAULTS[_baseline]["refine_iterations"] = 0
 
 _FIELDS = {f.name: f for f in dataclasses.fields(SolverConfig)}
 _NOT_TUNABLE = {"method", "preset", "notes"}
@@ -309,6 +324,10 @@ _HELP: dict[str, str] = {
                                "above 0: it gains one frame every this many steps from "
                                "progressive_start, and progressive_end is only a cap",
     "target_area": "known total surface area for the DSR area term (normalised units)",
+    "refine_iterations": "steps of the second stage that refines the atlas's surface grids as "
+                         "meshes with one metric shared by all frames (atlas methods; 0: off)",
+    "refine_alpha_metric": "refinement: weight of the shared rest metric (robust)",
+    "refine_alpha_smooth": "refinement: weight of the smoothness of each frame's correction",
     "reference_frame": "nricp, cc: frame whose points are tracked in the outputs (-1: middle)",
     "nricp_strategy": "nricp: direct pairs, or propagate-nn / -hungarian / -deform frame to frame",
     "nricp_source_points": "nricp: points of the source frame that are deformed",
@@ -412,6 +431,10 @@ def _check(config: SolverConfig) -> None:
     need(0 <= config.progressive_frame_steps <= 1_000_000, "progressive_frame_steps",
          "between 0 and 1,000,000")
     need(config.target_area is None or config.target_area > 0, "target_area", "> 0")
+    need(0 <= config.refine_iterations <= 100_000, "refine_iterations", "between 0 and 100,000")
+    for name in ("refine_alpha_metric", "refine_alpha_smooth"):
+        need(math.isfinite(getattr(config, name)) and 0 <= getattr(config, name) <= 1e3, name,
+             "a finite number in [0, 1000]")
     need(config.reference_frame >= -1, "reference_frame", ">= -1 (-1: the middle frame)")
     need(config.nricp_strategy in NRICP_STRATEGIES, "nricp_strategy", f"one of {NRICP_STRATEGIES}")
     need(10 <= config.nricp_source_points <= 100_000, "nricp_source_points", "in 10..100,000")

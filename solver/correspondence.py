@@ -84,6 +84,34 @@ def surface_points(grid: np.ndarray, patch: np.ndarray, uv: np.ndarray) -> np.nd
     return out.astype(np.float32)
 
 
+def project_to_grid(
+    grid: np.ndarray, patch_ok: np.ndarray, points: np.ndarray, dense: int = 40
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's nearest point on one frame's grid surface, as (patch, u, v).
+
+    The kept patches are sampled bilinearly on a dense x dense grid of the unit
+    square (about 1/40 of a patch's side apart, as `Reconstruction.project`
+    does on the atlas) and each point takes its nearest sample.
+    Args:
+        grid: (P, R, R, 3) one frame's surface grid.
+        patch_ok: (P,) bool, False for collapsed patches (never chosen).
+        points: (N, 3), the grid's coordinates.
+    Returns:
+        patch (N,) int16 and uv (N, 2) float32.
+    """
+    patch_ok = np.asarray(patch_ok, dtype=bool)
+    kept = np.flatnonzero(patch_ok)
+    if kept.size == 0:
+        raise ValueError("every patch collapsed: no surface to project onto")
+    axis = np.linspace(0.0, 1.0, dense)
+    u, v = np.meshgrid(axis, axis, indexing="ij")
+    base = np.stack([u, v], axis=-1).reshape(-1, 2)
+    patches = np.repeat(kept, len(base))
+    candidates = surface_points(grid, patches, np.tile(base, (kept.size, 1)))
+    _, idx = cKDTree(candidates).query(np.asarray(points))
+    return kept[idx // len(base)].astype(np.int16), base[idx % len(base)].astype(np.float32)
+
+
 def map_frame(
     maps: CorrespondenceMaps,
     grid: np.ndarray,

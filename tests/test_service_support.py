@@ -29,7 +29,8 @@ REDIS_URL = "redis://127.0.0.1:6379/0"
 # A small network that runs ~100 iterations per second on a 2-core machine.
 TINY = {"n_patches": 2, "code_size": 32, "encoder_widths": [32, 32], "decoder_widths": [32, 32],
         "points_per_frame": 200, "atlas_points": 200, "rigid_copies": 2, "eval_points": 500,
-        "mesh_resolution": 8, "log_every": 10, "max_input_points": 500}
+        "mesh_resolution": 8, "log_every": 10, "max_input_points": 500,
+        "refine_iterations": 20}
 TOKENS = {"alice": "alice-token-0123456789", "bob": "bob-token-9876543210"}
 
 

@@ -17,7 +17,7 @@ from solver.sequence import SequenceError
 
 TINY = dict(n_patches=4, code_size=32, encoder_widths=(16, 32), decoder_widths=(32, 32),
             points_per_frame=300, atlas_points=200, eval_points=400, rigid_copies=2,
-            mesh_resolution=6, log_every=5, max_input_points=600)
+            mesh_resolution=6, log_every=5, max_input_points=600, refine_iterations=20)
 
 
 @pytest.fixture(scope="module")
@@ -292,7 +292,7 @@ def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> N
     report = run_reconstruction(sample.frames, config, tmp_path, progress=seen.append)
     assert report["iterations"] == 18 == report["config"]["iterations"]
     assert any("18 iterations instead of 4" in n for n in report["notes"])
-    assert {p.total for p in seen} == {18}
+    assert {p.total for p in seen} == {18 + TINY["refine_iterations"]}
 
 
 def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path) -> None:

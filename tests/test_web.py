@@ -49,7 +49,7 @@ SAMPLE_ITERATIONS = 300
 TINY = {"n_patches": "4", "code_size": "32", "encoder_widths": "16, 32",
         "decoder_widths": "32, 32", "points_per_frame": "300", "atlas_points": "200",
         "eval_points": "400", "rigid_copies": "2", "mesh_resolution": "10",
-        "learning_rate": "0.01", "log_every": "10"}
+        "learning_rate": "0.01", "log_every": "10", "refine_iterations": "20"}
 BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
 
 # Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.

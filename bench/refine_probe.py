@@ -1,0 +1,108 @@
+"""Refine a kept reconstruction again with other settings, and score both.
+
+Reads a folder kept by `bench/accuracy.py --keep` (its surface.npz, input.npz,
+reconstruction.npz and report.json), runs `solver.refine.refine_surface` on
+the unrefined grid (surface_unrefined.npz where the run refined, else
+surface.npz) and prints the EVALUATION.md scores of the atlas's own sample,
+the unrefined grid and the refined grid at the same (patch, u, v).
+
+    python bench/accuracy.py walking_cat --keep /tmp/rec
+    python bench/refine_probe.py /tmp/rec walking_cat --set iterations=400
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.accuracy import DATA, rotated
+from solver.correspondence import surface_points
+from solver.evaluation import (
+    atlas_transfer,
+    draw_pairs,
+    evaluate_atlas,
+    normalise_vertices,
+    pck_auc,
+)
+from solver.refine import RefineSettings, refine_surface
+
+
+def sample(grid: np.ndarray, patch: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(T, M, 3): each frame's grid at the scoring sample's (patch, u, v)."""
+    return np.stack([surface_points(g, patch, uv) for g in grid])
+
+
+def gap_auc(points: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
+    """AUC of the protocol's pairs with |A - B| <= 5, 6-15 and > 15."""
+    from scipy.spatial import cKDTree
+
+    pred = [cKDTree(p) for p in points]
+    trees = [cKDTree(g) for g in gt]
+    bins: dict[int, list[np.ndarray]] = {0: [], 1: [], 2: []}
+    for a, b in draw_pairs(len(gt), 500, 0):
+        _, k = atlas_transfer(pred[a], gt[a], points[b], trees[b])
+        gap = abs(int(a) - int(b))
+        bins[0 if gap <= 5 else 1 if gap <= 15 else 2].append(
+            np.linalg.norm(gt[b][k] - gt[b], axis=1))
+    return tuple(pck_auc(np.concatenate(v)) if v else float("nan") for v in bins.values())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("output", type=Path)
+    parser.add_argument("sequence")
+    parser.add_argument("--variant", default="plain", choices=["plain", "rotated", "noisy"])
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a RefineSettings field (repeatable)")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    kinds = {f.name: type(f.default) for f in fields(RefineSettings)}
+    overrides = {k: kinds[k](v) for k, v in (kv.split("=", 1) for kv in args.set)}
+    settings = RefineSettings(**overrides)
+
+    with np.load(DATA / f"{args.sequence}.npz") as data:
+        gt = normalise_vertices(data["vertices"])
+    if args.variant == "rotated":
+        gt = rotated(gt)
+    report = json.loads((args.output / "report.json").read_text())
+    unrefined = args.output / "surface_unrefined.npz"
+    with np.load(unrefined if unrefined.exists() else args.output / "surface.npz") as s:
+        grid, patch_ok = s["grid"], s["patch_ok"]
+    with np.load(args.output / "input.npz") as d:
+        clouds = [d[f"points_{k}"] for k in range(len(d.files))]
+    with np.load(args.output / "reconstruction.npz") as rec:
+        atlas_points, uv, patch = rec["points"], rec["uv"], rec["patch"]
+
+    started = time.monotonic()
+    result = refine_surface(grid, clouds, patch_ok, report["normalisation"]["scale"], settings,
+                            seed=report["seed"],
+                            on_log=lambda i, losses, s: print(
+                                f"[{s:6.1f}s] {i} " + " ".join(
+                                    f"{k}={v:.3e}" for k, v in losses.items()),
+                                file=sys.stderr))
+    wall = time.monotonic() - started
+    rows = [("atlas", atlas_points), ("grid", sample(grid, patch, uv)),
+            ("refined", sample(result.grid, patch, uv))]
+    print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
+          f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   {settings}")
+    for name, points in rows:
+        s = evaluate_atlas(points, gt)
+        gaps = " ".join(f"{g:6.2f}" for g in gap_auc(points, gt))
+        print(f"{name:<10}{s.sL2:8.2f}{s.rank:7.2f}{s.AUC:8.2f}{s.CD:7.3f}  {gaps}")
+    print(f"refinement {wall:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,225 @@
+"""Refinement: the atlas's surface grids as explicit meshes with one shared metric.
+
+The neural atlas ties a frame's metric only to its neighbours' (|i - j| <=
+delta), so material points slide a little along the surface from frame to
+frame and the slides add up over the sequence. The refinement applies the
+method's idea once more, globally: every patch's R x R grid keeps its vertices
+and connectivity in every frame (so (patch, u, v) keeps naming one material
+point), the vertex positions of each frame are the variables, initialised
+from the trained atlas, and one *rest metric* per edge (a squared length,
+shared by all frames) is a variable too. The energy, summed over frames t:
+
+    E = mean_t [ chamfer_t(X_t, cloud_t) ]
+        + alpha_metric * mean_{t,e} rho( |e_t|^2 / L0_e - exp(lambda_e) )
+        + alpha_smooth * mean_t |Lap(X_t - X0_t)|^2 / h^2
+
+- chamfer_t: point-to-surface both ways, on the grid's vertices and quad
+  centres against the frame's input cloud (nearest points refreshed every
+  few steps, ICP style);
+- the rest squared length of edge e is L0_e exp(lambda_e), with L0_e the
+  median over frames of the atlas's; every frame's edge must match it, so
+  every frame is tied to every other, not only to its neighbours;
+  rho(r) = sqrt(r^2 + c^2) - c, robust, so joints can stretch where the data
+  says so; edges are the grid's u, v and both diagonal edges of each quad
+  (three independent lengths a triangle, so the first fundamental form);
+- Lap is the grid Laplacian of the displacement from the atlas, h the mean
+  edge length: the refinement corrects the atlas smoothly, it does not
+  refit it.
+
+All lengths in normalised units (the first frame's largest bounding-box side
+is 1). Shapes: T frames, P patches, K kept patches, R grid resolution.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from pykdtree.kdtree import KDTree
+
+from solver.optimize import Cancelled
+
+
+@dataclass
+class RefineSettings:
+    """The refinement's weights and budget (normalised units).
+
+    iterations: Adam steps over all frames at once.
+    alpha_metric, alpha_smooth: the weights of E above.
+    robust: c of the robust penalty on relative squared-length residuals.
+    match_every: steps between nearest-point refreshes.
+    learning_rate: Adam's, in normalised length units per step.
+    """
+
+    iterations: int = 300
+    alpha_metric: float = 1e-3
+    alpha_smooth: float = 1e-3
+    robust: float = 0.05
+    match_every: int = 5
+    learning_rate: float = 4e-3
+    cloud_points: int = 4000  # input points of each frame drawn at each refresh
+
+
+@dataclass
+class RefineResult:
+    """grid (T, P, R, R, 3) refined, user coordinates (collapsed patches as they
+    were); history: {iteration, elapsed_s, losses...} every log step; wall_s."""
+
+    grid: np.ndarray
+    history: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def grid_edges(n_patches: int, resolution: int) -> np.ndarray:
+    """(E, 2) int64 vertex pairs of K patch grids flattened as (K, R, R): the
+    u edges, the v edges and both diagonals of every quad."""
+    r = resolution
+    idx = np.arange(n_patches * r * r).reshape(n_patches, r, r)
+    pairs = [
+        (idx[:, :-1, :], idx[:, 1:, :]),  # along u
+        (idx[:, :, :-1], idx[:, :, 1:]),  # along v
+        (idx[:, :-1, :-1], idx[:, 1:, 1:]),  # diagonal
+        (idx[:, 1:, :-1], idx[:, :-1, 1:]),  # anti-diagonal
+    ]
+    return np.concatenate([np.stack([a.ravel(), b.ravel()], axis=1) for a, b in pairs])
+
+
+def _samples(x: torch.Tensor) -> torch.Tensor:
+    """(T, K, R, R, 3) vertices -> (T, S, 3) surface samples: the vertices and the
+    quad centres (S = K R^2 + K (R-1)^2)."""
+    t = x.shape[0]
+    centres = 0.25 * (x[:, :, :-1, :-1] + x[:, :, 1:, :-1] + x[:, :, :-1, 1:] + x[:, :, 1:, 1:])
+    return torch.cat([x.reshape(t, -1, 3), centres.reshape(t, -1, 3)], dim=1)
+
+
+def _laplacian(d: torch.Tensor) -> torch.Tensor:
+    """Second differences along u and v of (T, K, R, R, 3), concatenated flat."""
+    du = d[:, :, 2:] - 2 * d[:, :, 1:-1] + d[:, :, :-2]
+    dv = d[:, :, :, 2:] - 2 * d[:, :, :, 1:-1] + d[:, :, :, :-2]
+    return torch.cat([du.reshape(-1, 3), dv.reshape(-1, 3)])
+
+
+def refine_surface(
+    grid: np.ndarray,
+    clouds: list[np.ndarray],
+    patch_ok: np.ndarray,
+    scale: float,
+    settings: RefineSettings | None = None,
+    *,
+    seed: int = 0,
+    on_log: Callable[[int, dict[str, float], float], None] | None = None,
+    log_every: int = 25,
+    should_stop: Callable[[], bool] | None = None,
+) -> RefineResult:
+    """Refine an atlas's surface grids against the input clouds (see the module).
+
+    Args:
+        grid: (T, P, R, R, 3) the atlas's grids, user coordinates.
+        clouds: T input clouds (N_k, 3), user coordinates.
+        patch_ok: (P,) bool, False for collapsed patches (left as they are).
+        scale: the user length of one normalised unit (solver.optimize).
+        settings: weights and budget; RefineSettings() when None.
+        on_log: called with (iteration, mean losses since the last call,
+            elapsed seconds) every log_every steps.
+        should_stop: checked before every step; True raises solver.optimize.Cancelled.
+    Returns:
+        RefineResult with the refined grid in user coordinates.
+    """
+    settings = settings or RefineSettings()
+    grid = np.asarray(grid)
+    if grid.ndim != 5 or grid.shape[2] != grid.shape[3] or grid.shape[4] != 3:
+        raise ValueError(f"grid must be (T, P, R, R, 3), got {grid.shape}")
+    n_frames, n_patches, r = grid.shape[0], grid.shape[1], grid.shape[2]
+    if len(clouds) != n_frames:
+        raise ValueError(f"need {n_frames} clouds, got {len(clouds)}")
+    patch_ok = np.asarray(patch_ok, dtype=bool)
+    if patch_ok.shape != (n_patches,):
+        raise ValueError(f"patch_ok must be ({n_patches},), got {patch_ok.shape}")
+    if not scale > 0:
+        raise ValueError(f"scale must be > 0, got {scale}")
+    kept = np.flatnonzero(patch_ok)
+    started = time.monotonic()
+    if settings.iterations == 0 or kept.size == 0:
+        return RefineResult(grid=grid.astype(np.float32), wall_s=0.0)
+
+    origin = np.asarray(clouds[0], dtype=np.float64).mean(axis=0)
+    x0 = torch.from_numpy(((grid[:, kept] - origin) / scale).astype(np.float32))
+    clouds_n = [np.ascontiguousarray((np.asarray(c, np.float64) - origin) / scale,
+                                     dtype=np.float32) for c in clouds]
+    cloud_trees = [KDTree(c) for c in clouds_n]
+    cloud_t = [torch.from_numpy(c) for c in clouds_n]
+
+    edges = torch.from_numpy(grid_edges(kept.size, r))
+    x = x0.clone().requires_grad_(True)
+
+    def squared_lengths(v: torch.Tensor) -> torch.Tensor:  # (T, E)
+        flat = v.reshape(n_frames, -1, 3)
+        return (flat[:, edges[:, 0]] - flat[:, edges[:, 1]]).pow(2).sum(-1)
+
+    with torch.no_grad():
+        start_lengths = squared_lengths(x0)
+        rest0 = start_lengths.median(dim=0).values
+        rest0 = rest0.clamp_min(1e-3 * float(rest0.mean()))  # near-degenerate edges
+        spacing2 = float(start_lengths.mean())  # h^2
+    log_rest = torch.zeros_like(rest0, requires_grad=True)
+    optimiser = torch.optim.Adam([x, log_rest], lr=settings.learning_rate)
+    rng = np.random.default_rng(seed)
+    c = settings.robust
+
+    history: list[dict] = []
+    sums: dict[str, float] = {}
+    count = 0
+    surface_match: list[torch.Tensor] = []
+    cloud_pick: list[torch.Tensor] = []
+    cloud_match: list[torch.Tensor] = []
+    for it in range(settings.iterations):
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"stopped at refinement step {it}")
+        lr = settings.learning_rate * 0.5 * (1 + np.cos(np.pi * it / settings.iterations))
+        for group in optimiser.param_groups:
+            group["lr"] = lr
+        samples = _samples(x)  # (T, S, 3)
+        if it % settings.match_every == 0:
+            surface_match, cloud_pick, cloud_match = [], [], []
+            detached = samples.detach().numpy()
+            for k in range(n_frames):
+                _, near = cloud_trees[k].query(detached[k])
+                surface_match.append(cloud_t[k][torch.from_numpy(near.astype(np.int64))])
+                n = len(clouds_n[k])
+                pick = rng.choice(n, min(n, settings.cloud_points), replace=False)
+                _, near_s = KDTree(np.ascontiguousarray(detached[k])).query(clouds_n[k][pick])
+                cloud_pick.append(cloud_t[k][torch.from_numpy(pick)])
+                cloud_match.append(torch.from_numpy(near_s.astype(np.int64)))
+        to_cloud = (samples - torch.stack(surface_match)).pow(2).sum(-1).mean()
+        from_cloud = torch.stack([
+            (samples[k, cloud_match[k]] - cloud_pick[k]).pow(2).sum(-1).mean()
+            for k in range(n_frames)]).mean()
+        residual = squared_lengths(x) / rest0 - torch.exp(log_rest)
+        metric = (torch.sqrt(residual.pow(2) + c * c) - c).mean()
+        smooth = _laplacian(x - x0).pow(2).sum(-1).mean() / spacing2
+        total = to_cloud + from_cloud + settings.alpha_metric * metric \
+            + settings.alpha_smooth * smooth
+
+        optimiser.zero_grad(set_to_none=True)
+        total.backward()
+        optimiser.step()
+        losses = {name: float(value.detach()) for name, value in (
+            ("total", total), ("chamfer", to_cloud + from_cloud), ("metric", metric),
+            ("smooth", smooth))}
+        for key, value in losses.items():
+            sums[key] = sums.get(key, 0.0) + value
+        count += 1
+        if (it + 1) % log_every == 0 or it + 1 == settings.iterations:
+            mean = {k: v / count for k, v in sums.items()}
+            elapsed = time.monotonic() - started
+            history.append({"iteration": it + 1, "elapsed_s": round(elapsed, 3), **mean})
+            sums, count = {}, 0
+            if on_log is not None:
+                on_log(it + 1, mean, elapsed)
+
+    out = grid.astype(np.float32).copy()
+    out[:, kept] = (x.detach().numpy().astype(np.float64) * scale + origin).astype(np.float32)
+    return RefineResult(grid=out, history=history, wall_s=time.monotonic() - started)
