@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from service.db import TERMINAL, Database, Frame, Job, JobStatus
 from service.queue import JobQueue
 from service.store import ArtifactStore
+from solver.config import SolverConfig, total_steps
 
 
 class JobConflict(Exception):
@@ -52,7 +53,8 @@ def create_job(
             method=config["method"], preset=config["preset"], config=config, source=source,
             n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
             has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
-            total_iterations=int(config.get("iterations", 0)), losses={},
+            total_iterations=total_steps(SolverConfig.from_dict(config), len(frames)),
+            losses={},
         )
         job.frames = [
             Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],

@@ -21,7 +21,7 @@ import torch
 import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
-from solver.config import SolverConfig, effective_iterations, effective_window_end
+from solver.config import SolverConfig, effective_iterations, effective_window_end, total_steps
 from solver.correspondence import CorrespondenceMaps, project_to_grid, surface_points
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.reconstruction import Reconstruction
@@ -185,7 +185,7 @@ def run_reconstruction(
     rotations, translations = prepared.rotations, prepared.translations
 
     refining = config.refine_iterations
-    total = config.iterations + refining
+    total = total_steps(config, len(frames))  # config.iterations is already effective
     train_share = OPTIMISING_SHARE * (1 - REFINING_SHARE if refining else 1.0)
     refine_prior = (REFINE_SECONDS_PER_VERTEX_STEP * refining * len(frames)
                     * config.n_patches * config.mesh_resolution**2)

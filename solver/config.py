@@ -488,6 +488,13 @@ def effective_iterations(config: SolverConfig, n_frames: int) -> int:
     return min(max(config.iterations, config.iterations_per_frame * n_frames), 10_000_000)
 
 
+def total_steps(config: SolverConfig, n_frames: int) -> int:
+    """All the steps a run on n_frames frames reports (`Progress.total`): the
+    training's `effective_iterations`, then the refinement's for atlas methods."""
+    refine = config.refine_iterations if has_surface(config.method) else 0
+    return effective_iterations(config, n_frames) + refine
+
+
 def effective_window_end(config: SolverConfig, n_frames: int) -> float:
     """Where (fraction of the steps) the progressive window covers n_frames
     frames: progressive_end, or with progressive_frame_steps k > 0,

@@ -302,7 +302,8 @@ def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path)
     from solver.optimize import Trainer
     from solver.reconstruction import Reconstruction
 
-    config = make_config("our", iterations=10, **TINY)
+    # The atlas's own sample: without the refinement that follows training.
+    config = make_config("our", iterations=10, **{**TINY, "refine_iterations": 0})
     run_reconstruction(sample.frames, config, tmp_path / "run")
     run = prepare_training(sample.frames, config)
     assert run.rotations is not None and len(run.normalised) == len(sample.frames)
