@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import DATA, rotated
-from solver.correspondence import surface_points
+from solver.correspondence import sample_frames
 from solver.evaluation import (
     atlas_transfer,
     draw_pairs,
@@ -33,11 +33,6 @@ from solver.evaluation import (
     pck_auc,
 )
 from solver.refine import RefineSettings, refine_surface
-
-
-def sample(grid: np.ndarray, patch: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """(T, M, 3): each frame's grid at the scoring sample's (patch, u, v)."""
-    return np.stack([surface_points(g, patch, uv) for g in grid])
 
 
 def gap_auc(points: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
@@ -93,8 +88,8 @@ def main() -> None:
                                     f"{k}={v:.3e}" for k, v in losses.items()),
                                 file=sys.stderr))
     wall = time.monotonic() - started
-    rows = [("atlas", atlas_points), ("grid", sample(grid, patch, uv)),
-            ("refined", sample(result.grid, patch, uv))]
+    rows = [("atlas", atlas_points), ("grid", sample_frames(grid, patch, uv)),
+            ("refined", sample_frames(result.grid, patch, uv))]
     print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
           f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   {settings}")
     for name, points in rows:

@@ -22,7 +22,7 @@ import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations, effective_window_end, total_steps
-from solver.correspondence import CorrespondenceMaps, project_to_grid, surface_points
+from solver.correspondence import CorrespondenceMaps, project_to_grid, sample_frames
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.reconstruction import Reconstruction
 from solver.refine import RefineSettings, refine_surface
@@ -221,7 +221,6 @@ def run_reconstruction(
     patch_ok = recon.patch_ok()
     if not patch_ok.all():
         notes.append(f"collapsed patches dropped: {np.flatnonzero(~patch_ok).tolist()}")
-    points, uv, patch = recon.scoring_sample(patch_ok)
     grid, uv_axis = recon.surface_grid()
     refinement = None
     if refining:
@@ -240,13 +239,14 @@ def run_reconstruction(
                                  on_log=on_refine_log, log_every=config.log_every,
                                  should_stop=should_stop)
         grid = refined.grid
-        points = np.stack([surface_points(g, patch, uv) for g in grid])
+        uv, patch = recon.scoring_uv(patch_ok)
+        points = sample_frames(grid, patch, uv)
         maps = CorrespondenceMaps.from_frames(
             [project_to_grid(grid[k], patch_ok, frames[k]) for k in range(len(frames))])
         refinement = {"iterations": refining, "wall_s": round(refined.wall_s, 3),
-                      "alpha_metric": settings.alpha_metric,
-                      "alpha_smooth": settings.alpha_smooth, "history": refined.history}
+                      "history": refined.history}
     else:
+        points, uv, patch = recon.scoring_sample(patch_ok)
         maps = CorrespondenceMaps.from_frames(
             [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
         )

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from solver.uv import dense_uv
+
 
 @dataclass
 class CorrespondenceMaps:
@@ -84,6 +86,12 @@ def surface_points(grid: np.ndarray, patch: np.ndarray, uv: np.ndarray) -> np.nd
     return out.astype(np.float32)
 
 
+def sample_frames(grids: np.ndarray, patch: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(T, N, 3) float32: every frame's grid (T, P, R, R, 3) at the same
+    (patch (N,), uv (N, 2)), row n the same material point in every frame."""
+    return np.stack([surface_points(g, patch, uv) for g in grids])
+
+
 def project_to_grid(
     grid: np.ndarray, patch_ok: np.ndarray, points: np.ndarray, dense: int = 40
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -103,13 +111,11 @@ def project_to_grid(
     kept = np.flatnonzero(patch_ok)
     if kept.size == 0:
         raise ValueError("every patch collapsed: no surface to project onto")
-    axis = np.linspace(0.0, 1.0, dense)
-    u, v = np.meshgrid(axis, axis, indexing="ij")
-    base = np.stack([u, v], axis=-1).reshape(-1, 2)
+    base = dense_uv(dense)
     patches = np.repeat(kept, len(base))
     candidates = surface_points(grid, patches, np.tile(base, (kept.size, 1)))
     _, idx = cKDTree(candidates).query(np.asarray(points))
-    return kept[idx // len(base)].astype(np.int16), base[idx % len(base)].astype(np.float32)
+    return kept[idx // len(base)].astype(np.int16), base[idx % len(base)]
 
 
 def map_frame(

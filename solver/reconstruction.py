@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 from solver.config import SolverConfig
 from solver.losses import determinant, metric_tensor
 from solver.model import AtlasModel
-from solver.uv import grid_uv, regular_uv_points, scoring_uv
+from solver.uv import dense_uv, grid_uv, regular_uv_points, scoring_uv
 
 
 class Reconstruction:
@@ -108,13 +108,20 @@ class Reconstruction:
         collapsed = mean < self.config.collapse_ratio * mean.mean(axis=1, keepdims=True)
         return ~collapsed.any(axis=0)
 
+    def scoring_uv(self, patch_ok: np.ndarray, total: int | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The EVALUATION.md sample's uv (M, 2) float32 and patch (M,) int16
+        (solver.uv.scoring_uv with this run's eval_points and seed)."""
+        return scoring_uv(self.model.n_patches, patch_ok, total or self.config.eval_points,
+                          seed=self.config.seed)
+
     def scoring_sample(
         self, patch_ok: np.ndarray, total: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The EVALUATION.md sample: points (T, M, 3) user coordinates, uv (M, 2),
         patch (M,) int16; row m is the same atlas point in every frame."""
         total = total or self.config.eval_points
-        uv, patch = scoring_uv(self.model.n_patches, patch_ok, total, seed=self.config.seed)
+        uv, patch = self.scoring_uv(patch_ok, total)
         # One evaluation: every patch at the first `width` points of the set,
         # then each row picks its own patch and slot.
         slot = np.zeros(total, dtype=np.int64)
@@ -152,9 +159,7 @@ class Reconstruction:
         Returns:
             patch (N,) int16 and uv (N, 2) float32.
         """
-        axis = grid_uv(dense)
-        u, v = np.meshgrid(axis, axis, indexing="ij")
-        base = np.stack([u, v], axis=-1).reshape(-1, 2)
+        base = dense_uv(dense)
         uv_all = np.broadcast_to(base, (self.model.n_patches, len(base), 2))
         dense_pts, _ = self.evaluate(uv_all, frames=[frame])
         kept = np.flatnonzero(patch_ok)

@@ -80,3 +80,10 @@ def scoring_uv(
 def grid_uv(resolution: int) -> np.ndarray:
     """The regular grid's coordinates along one axis: (R,) float32 from 0 to 1."""
     return np.linspace(0.0, 1.0, resolution, dtype=np.float32)
+
+
+def dense_uv(dense: int) -> np.ndarray:
+    """(dense^2, 2) float32: every node of the dense x dense grid of the unit
+    square, u major (the candidates of a projection onto a patch)."""
+    u, v = np.meshgrid(grid_uv(dense), grid_uv(dense), indexing="ij")
+    return np.stack([u, v], axis=-1).reshape(-1, 2)
