@@ -75,7 +75,8 @@ def run_row(args: argparse.Namespace) -> dict:
     overrides = dict(kv.split("=", 1) for kv in args.set)
     if args.iterations:
         overrides["iterations"] = args.iterations
-    config = make_config(args.method, args.preset, seed=args.seed, **overrides)
+    solver_seed = args.seed if args.solver_seed is None else args.solver_seed
+    config = make_config(args.method, args.preset, seed=solver_seed, **overrides)
     gt, clouds = prepare(args.sequence, args.variant, args.frames, args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
@@ -131,6 +132,8 @@ def main() -> None:
     parser.add_argument("--preset", default="fast")
     parser.add_argument("--iterations", type=int)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--solver-seed", type=int,
+                        help="the solver's seed, when not --seed (which also draws the clouds)")
     parser.add_argument("--frames", help="slice of frames, e.g. 0:50")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a solver parameter (repeatable)")
@@ -154,6 +157,8 @@ def main() -> None:
                        "--seed", str(args.seed), "--threads", str(args.threads)]
                 if args.iterations:
                     cmd += ["--iterations", str(args.iterations)]
+                if args.solver_seed is not None:
+                    cmd += ["--solver-seed", str(args.solver_seed)]
                 if args.frames:
                     cmd += ["--frames", args.frames]
                 if args.keep:

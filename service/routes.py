@@ -59,7 +59,7 @@ def current_user(request: Request) -> str:
 
 User = Annotated[str, Depends(current_user)]
 ASSET_RE = re.compile(r"^(animation\.glb|reconstruction\.npz|input\.npz|surface\.npz|"
-                      r"correspondences\.npz|report\.json|frames/\d{1,5}\.glb)$")
+                      r"correspondences\.npz|quality\.npz|report\.json|frames/\d{1,5}\.glb)$")
 
 
 # --------------------------------------------------------------------------- views
@@ -80,6 +80,7 @@ def summary(job: Job) -> JobSummary:
         stage=job.stage, iteration=job.iteration, total_iterations=job.total_iterations,
         losses=job.losses or {}, error=job.error, cancel_requested=job.cancel_requested,
         attempts=job.attempts, has_ground_truth=job.has_ground_truth,
+        quality=job.quality,
         timings=Timings(created_at=job.created_at, started_at=job.started_at,
                         finished_at=job.finished_at, heartbeat_at=job.heartbeat_at,
                         elapsed_s=job.elapsed_s, eta_s=job.eta_s),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -38,6 +38,17 @@ class FrameInfo(BaseModel):
     bbox_max: list[float]
 
 
+class Quality(BaseModel):
+    """The result's quality report without ground truth (solver.quality)."""
+
+    verdict: Literal["good", "check", "poor"] = Field(
+        description="good; check: some frames are weak; poor: frames are likely broken")
+    reasons: list[str]
+    weak_frames: list[int] = Field(description="frames whose verdict is not good")
+    strain: float = Field(description="the worst frame's seam strain (protocol units)")
+    attempts: int = Field(description="training attempts the run took (recovery)")
+
+
 class JobSummary(BaseModel):
     """A job as listed: state and progress, no history."""
 
@@ -59,6 +70,7 @@ class JobSummary(BaseModel):
     cancel_requested: bool = False
     attempts: int
     has_ground_truth: bool
+    quality: Quality | None = Field(None, description="when the job has succeeded")
     timings: Timings
     links: dict[str, str]
 

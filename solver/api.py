@@ -22,11 +22,18 @@ import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations, effective_window_end, total_steps
-from solver.correspondence import CorrespondenceMaps, project_to_grid, sample_frames
+from solver.correspondence import (
+    CorrespondenceMaps,
+    project_to_grid,
+    sample_frames,
+    surface_points,
+)
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
+from solver.quality import QualityReport, QualitySettings, assess, vertex_strain
 from solver.reconstruction import Reconstruction
 from solver.refine import RefineSettings, refine_surface
 from solver.sequence import validate_frames
+from solver.uv import dense_uv
 
 __all__ = ["Cancelled", "PreparedInput", "Progress", "prepare_training", "run_reconstruction"]
 
@@ -68,6 +75,21 @@ def _save_npz(path: Path, **arrays: np.ndarray) -> None:
             np.savez_compressed(handle, **arrays)
 
     _atomic_write(path, write)
+
+
+def quality_settings(config: SolverConfig) -> QualitySettings:
+    """The quality report's settings with the config's thresholds."""
+    return QualitySettings(frame_check=config.quality_strain_check,
+                           frame_poor=config.quality_strain_poor)
+
+
+def _dense_surface(grid: np.ndarray, patch_ok: np.ndarray, dense: int = 40) -> list[np.ndarray]:
+    """T arrays (K dense^2, 3): each frame's kept patches sampled bilinearly on a
+    dense x dense grid of the unit square (grid (T, P, R, R, 3))."""
+    kept = np.flatnonzero(patch_ok)
+    base = dense_uv(dense)
+    patches, uvs = np.repeat(kept, len(base)), np.tile(base, (kept.size, 1))
+    return [surface_points(g, patches, uvs) for g in grid]
 
 
 def _seed_everything(seed: int) -> None:
@@ -142,6 +164,117 @@ def prepare_training(
                          translations, notes)
 
 
+def attempt_seed(seed: int, attempt: int) -> int:
+    """The seed of training attempt `attempt` (0-based) of a run with `seed`: the
+    run's own first, then seeds far from any a user would pick next."""
+    return seed + 1_000_003 * attempt
+
+
+@dataclass
+class _Attempt:
+    """One training attempt: its model and the quality report of its atlas."""
+
+    index: int
+    seed: int
+    trainer: Trainer
+    recon: Reconstruction
+    patch_ok: np.ndarray
+    quality: QualityReport
+
+    @property
+    def verdict(self) -> str:
+        return self.quality.verdict
+
+    @property
+    def score(self) -> float:
+        return self.quality.score
+
+
+class _Attempts:
+    """Training attempts of one run, the best kept by its quality report.
+
+    Attempt 0 trains with config.seed; attempt k > 0 (after a poor report,
+    up to config.recovery_attempts) with `seed_of(k)`. outdir/attempts.json
+    lists the finished attempts and outdir/best_attempt.pt holds the best
+    one's model while another trains, so a resumed run goes on where it was.
+    """
+
+    def __init__(self, prepared: PreparedInput, outdir: Path, resume: bool,
+                 notes: list[str]) -> None:
+        self.prepared = prepared
+        self.checkpoint = outdir / "checkpoint.pt"
+        self.ledger = outdir / "attempts.json"
+        self.best_path = outdir / "best_attempt.pt"
+        self.current = 0
+        self.best: _Attempt | None = None
+        self.log: list[dict] = []
+        self.notes = notes  # the run's, appended to
+        self.resume = resume
+        self.resumed_at, self.clock = 0, time.monotonic()
+        if resume and self.ledger.exists():
+            self.log = json.loads(self.ledger.read_text())
+            self.current = len(self.log)
+            best = min(self.log, key=lambda a: a["strain"])
+            trainer = self._trainer(best["attempt"] - 1)
+            trainer.load(self.best_path)
+            self.best = self._judge(best["attempt"] - 1, trainer)
+
+    def seed_of(self, k: int) -> int:
+        return attempt_seed(self.prepared.config.seed, k)
+
+    def _trainer(self, k: int) -> Trainer:
+        config = replace(self.prepared.config, seed=self.seed_of(k))
+        _seed_everything(config.seed)
+        return Trainer(self.prepared.normalised, config, self.prepared.device)
+
+    def _judge(self, k: int, trainer: Trainer) -> _Attempt:
+        p = self.prepared
+        recon = Reconstruction(trainer.model, p.normalised, p.centre, p.scale, trainer.config,
+                               p.device, p.rotations, p.translations)
+        patch_ok = recon.patch_ok()
+        points, _, patch = recon.scoring_sample(patch_ok)
+        quality, _, _ = assess(points, patch, p.frames, patch_ok=patch_ok,
+                               settings=quality_settings(p.config))
+        return _Attempt(k, trainer.config.seed, trainer, recon, patch_ok, quality)
+
+    def train(self, on_log, should_stop) -> _Attempt:
+        """Train attempt `current` (resuming its checkpoint when there is one)
+        and judge it; the best so far is kept."""
+        k = self.current
+        trainer = self._trainer(k)
+        if self.resume and self.checkpoint.exists():
+            saved = torch.load(self.checkpoint, map_location="cpu", weights_only=False)
+            if saved["config"]["seed"] == trainer.config.seed:  # this attempt's own
+                trainer.load(self.checkpoint)
+                self.notes.append(f"resumed from iteration {trainer.state.iteration}")
+        self.resumed_at, self.clock = trainer.state.iteration, time.monotonic()
+        trainer.run(on_log=on_log, should_stop=should_stop, checkpoint_path=self.checkpoint)
+        trainer.save(self.checkpoint)
+        outcome = self._judge(k, trainer)
+        self.log.append({"attempt": k + 1, "seed": outcome.seed, "verdict": outcome.verdict,
+                         "strain": outcome.score,
+                         "optimisation_s": round(trainer.state.elapsed_s, 3)})
+        if self.best is None or outcome.score < self.best.score:
+            self.best = outcome
+        return outcome
+
+    def next(self) -> None:
+        """Keep the best attempt's model on disk and start the next attempt afresh."""
+        assert self.best is not None
+        self.best.trainer.save(self.best_path)
+        _atomic_write(self.ledger, lambda tmp: tmp.write_text(json.dumps(self.log)))
+        self.checkpoint.unlink(missing_ok=True)
+        self.current += 1
+
+    def finish(self) -> None:
+        """The checkpoint becomes the kept attempt's; the ledger goes."""
+        assert self.best is not None
+        if self.best.index != self.current:
+            self.best.trainer.save(self.checkpoint)
+        self.ledger.unlink(missing_ok=True)
+        self.best_path.unlink(missing_ok=True)
+
+
 def run_reconstruction(
     frames: list[np.ndarray],
     config: SolverConfig,
@@ -185,40 +318,53 @@ def run_reconstruction(
     rotations, translations = prepared.rotations, prepared.translations
 
     refining = config.refine_iterations
-    total = total_steps(config, len(frames))  # config.iterations is already effective
     train_share = OPTIMISING_SHARE * (1 - REFINING_SHARE if refining else 1.0)
     refine_prior = (REFINE_SECONDS_PER_VERTEX_STEP * refining * len(frames)
                     * config.n_patches * config.mesh_resolution**2)
 
+    steps = config.iterations  # of one attempt (already effective)
+    # Attempt k (a restart after a poor quality report) is reported after the
+    # earlier attempts' steps; its fraction of the progress fills what is left.
+    offset, span, total = 0.0, 1.0, total_steps(config, len(frames))  # set per attempt
+
     def report_progress(stage: str, iteration: int, fraction: float, losses=None, eta=None):
         if progress is not None:
-            progress(Progress(stage, iteration, total, min(fraction, 1.0),
+            progress(Progress(stage, iteration, total, min(offset + span * fraction, 1.0),
                               losses or {}, time.monotonic() - started, eta))
 
     report_progress("preparing", 0, 0.0)
-    trainer = Trainer(normalised, config, dev)
-    checkpoint = outdir / "checkpoint.pt"
-    if resume and checkpoint.exists():
-        trainer.load(checkpoint)
-        notes.append(f"resumed from iteration {trainer.state.iteration}")
-    resumed_at = trainer.state.iteration
-    resume_clock = time.monotonic()
-
-    def on_log(iteration: int, losses: dict[str, float], elapsed: float) -> None:
-        done = iteration - resumed_at
-        rate = (time.monotonic() - resume_clock) / max(done, 1)
-        eta = rate * (config.iterations - iteration) + refine_prior
-        report_progress("optimising", iteration,
-                        train_share * iteration / config.iterations, losses, eta)
-
     _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
-    state = trainer.run(on_log=on_log, should_stop=should_stop, checkpoint_path=checkpoint)
-    trainer.save(checkpoint)
+    attempts = _Attempts(prepared, outdir, resume, notes)
+    while True:
+        k = attempts.current
+        # Each attempt's training takes train_share of what the earlier ones left.
+        offset = 1.0 - (1.0 - train_share) ** k
+        span, total = 1.0 - offset, total_steps(config, len(frames)) + k * steps
 
-    report_progress("sampling", state.iteration, train_share)
-    recon = Reconstruction(trainer.model, normalised, centre, scale, config, dev,
-                           rotations, translations)
-    patch_ok = recon.patch_ok()
+        def on_log(iteration: int, losses: dict[str, float], elapsed: float, k: int = k) -> None:
+            done = iteration - attempts.resumed_at
+            rate = (time.monotonic() - attempts.clock) / max(done, 1)
+            eta = rate * (steps - iteration) + refine_prior
+            report_progress("optimising", k * steps + iteration,
+                            train_share * iteration / steps, losses, eta)
+
+        outcome = attempts.train(on_log, should_stop)
+        if outcome.verdict != "poor" or k >= config.recovery_attempts:
+            break
+        notes.append(f"attempt {k + 1} (seed {outcome.seed}) judged poor by its quality report "
+                     f"(seam strain {outcome.score:.3f}): trained again from seed "
+                     f"{attempts.seed_of(k + 1)}")
+        attempts.next()
+    best = attempts.best
+    if attempts.current > 0:
+        notes.append(f"kept attempt {best.index + 1} of {attempts.current + 1} (seed {best.seed}), "
+                     f"the best by its quality report")
+    trainer, recon, patch_ok = best.trainer, best.recon, best.patch_ok
+    state = trainer.state
+    attempts.finish()
+    done_steps = (attempts.current + 1) * steps
+
+    report_progress("sampling", done_steps, train_share)
     if not patch_ok.all():
         notes.append(f"collapsed patches dropped: {np.flatnonzero(~patch_ok).tolist()}")
     grid, uv_axis = recon.surface_grid()
@@ -229,7 +375,7 @@ def run_reconstruction(
 
         def on_refine_log(step: int, losses: dict[str, float], elapsed: float) -> None:
             eta = elapsed / step * (refining - step)
-            report_progress("refining", config.iterations + step,
+            report_progress("refining", done_steps + step,
                             train_share + OPTIMISING_SHARE * REFINING_SHARE * step / refining,
                             {f"refine_{k}": v for k, v in losses.items()}, eta)
 
@@ -251,7 +397,16 @@ def run_reconstruction(
             [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
         )
 
+    quality, strain, measured = assess(points, patch, frames, patch_ok=patch_ok,
+                                       surface=_dense_surface(grid, patch_ok),
+                                       settings=quality_settings(config))
+    per_vertex = vertex_strain(strain, measured, patch, uv, patch_ok, grid.shape[2])
+
     report_progress("writing", total, OPTIMISING_SHARE + 0.04)
+    _save_npz(outdir / "quality.npz", strain=per_vertex,
+              frame_strain=np.array([f["strain"] for f in quality.frames], dtype=np.float32),
+              frame_check=np.float32(quality.settings["frame_check"]),
+              frame_poor=np.float32(quality.settings["frame_poor"]))
     _save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
     _save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
     _atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
@@ -277,6 +432,7 @@ def run_reconstruction(
         "patch_ok": patch_ok.tolist(),
         "history": state.history,
         "refinement": refinement,
+        "quality": {**quality.as_dict(), "attempts": attempts.log},
         "notes": notes,
     }
 

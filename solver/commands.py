@@ -87,6 +87,11 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         write_glbs(Path(args.output))
     print(f"{report['frames']} frames, {report['iterations']} iterations in "
           f"{report['wall_s']:.0f} s on {report['device']}: {args.output}")
+    quality = report.get("quality")
+    if quality:
+        print(f"quality: {quality['verdict']}")
+        for reason in quality["reasons"]:
+            print(f"  - {reason}")
     return 0
 
 

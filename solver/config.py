@@ -93,6 +93,10 @@ class SolverConfig:
     refine_iterations: int = 0  # 0: off
     refine_alpha_metric: float = 1e-3
     refine_alpha_smooth: float = 1e-3
+    # Recovery (solver.quality): restarts with another seed when the report says poor.
+    recovery_attempts: int = 0
+    quality_strain_check: float = 0.10  # a frame's seam strain from which it is weak
+    quality_strain_poor: float = 0.13  # ... broken (the run's verdict: poor)
     # Baselines (solver.baselines): nricp and cc.
     reference_frame: int = -1  # frame whose points are tracked through the sequence; -1: middle
     nricp_strategy: str = "direct"
@@ -211,6 +215,10 @@ _FAST: dict[str, Any] = {
     # by all frames; walking_cat seeds 0 and 1 gain about +0.3 AUC and -1.8 sL2
     # for about a minute on one thread.
     "refine_iterations": 300,
+    # A run whose quality report (solver.quality, docs/quality.md) says poor is
+    # trained again from another seed, at most twice, and the best by the
+    # report is kept: a run that does not break costs only the report.
+    "recovery_attempts": 2,
     # The networks' matrix products in bfloat16 where the CPU has bfloat16
     # instructions (AMX, AVX512-BF16), float32 elsewhere and on GPUs: a step is
     # 18% cheaper, the accuracy the same (walking_cat seeds 0-2 96.73, 96.93,
@@ -266,6 +274,7 @@ _METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
 # atlas baselines as an override).
 for _baseline in ("atlasnet", "dsr", "nricp", "cc"):
     _METHOD_DEFAULTS[_baseline]["refine_iterations"] = 0
+    _METHOD_DEFAULTS[_baseline]["recovery_attempts"] = 0
 
 _FIELDS = {f.name: f for f in dataclasses.fields(SolverConfig)}
 _NOT_TUNABLE = {"method", "preset", "notes"}
@@ -328,6 +337,13 @@ _HELP: dict[str, str] = {
                          "meshes with one metric shared by all frames (atlas methods; 0: off)",
     "refine_alpha_metric": "refinement: weight of the shared rest metric (robust)",
     "refine_alpha_smooth": "refinement: weight of the smoothness of each frame's correction",
+    "recovery_attempts": "atlas methods: how many times a run that its quality report calls "
+                         "poor is trained again from another seed (the best by the report is "
+                         "kept; 0: never)",
+    "quality_strain_check": "quality report: a frame's seam strain (99th percentile, in units "
+                            "of the first frame's largest side) from which it is weak",
+    "quality_strain_poor": "quality report: a frame's seam strain from which it is broken and "
+                           "the run poor (recovery_attempts then trains again)",
     "reference_frame": "nricp, cc: frame whose points are tracked in the outputs (-1: middle)",
     "nricp_strategy": "nricp: direct pairs, or propagate-nn / -hungarian / -deform frame to frame",
     "nricp_source_points": "nricp: points of the source frame that are deformed",
@@ -435,6 +451,12 @@ def _check(config: SolverConfig) -> None:
     for name in ("refine_alpha_metric", "refine_alpha_smooth"):
         need(math.isfinite(getattr(config, name)) and 0 <= getattr(config, name) <= 1e3, name,
              "a finite number in [0, 1000]")
+    need(0 <= config.recovery_attempts <= 5, "recovery_attempts", "between 0 and 5")
+    need(math.isfinite(config.quality_strain_check) and 0 <= config.quality_strain_check <= 10,
+         "quality_strain_check", "a finite number in [0, 10]")
+    need(math.isfinite(config.quality_strain_poor)
+         and config.quality_strain_check <= config.quality_strain_poor <= 10,
+         "quality_strain_poor", "a finite number in [quality_strain_check, 10]")
     need(config.reference_frame >= -1, "reference_frame", ">= -1 (-1: the middle frame)")
     need(config.nricp_strategy in NRICP_STRATEGIES, "nricp_strategy", f"one of {NRICP_STRATEGIES}")
     need(10 <= config.nricp_source_points <= 100_000, "nricp_source_points", "in 10..100,000")

@@ -85,6 +85,8 @@ def test_job_runs_to_the_end_with_rising_progress(finished, alice) -> None:
     its = [h["iteration"] for h in job["loss_history"]]
     assert its and its == sorted(set(its))
     assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}
+    assert job["quality"]["verdict"] in ("good", "check", "poor") and job["quality"]["reasons"]
+    assert job["quality"]["attempts"] == 1
     assert job["frames"] is None
     frames = alice.job(job["id"], frames=True)["frames"]
     assert len(frames) == 4 and all(f["n_points"] == 400 for f in frames)

@@ -30,7 +30,10 @@ REDIS_URL = "redis://127.0.0.1:6379/0"
 TINY = {"n_patches": 2, "code_size": 32, "encoder_widths": [32, 32], "decoder_widths": [32, 32],
         "points_per_frame": 200, "atlas_points": 200, "rigid_copies": 2, "eval_points": 500,
         "mesh_resolution": 8, "log_every": 10, "max_input_points": 500,
-        "refine_iterations": 20}
+        "refine_iterations": 20,
+        # One training attempt, so the step totals are known in advance (a
+        # poor quality report would train again: tests/test_quality.py).
+        "recovery_attempts": 0}
 TOKENS = {"alice": "alice-token-0123456789", "bob": "bob-token-9876543210"}
 
 

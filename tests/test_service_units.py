@@ -141,7 +141,12 @@ def test_concurrent_migrations_on_postgresql() -> None:
                 (schema,))}
             version = c.execute(f"SELECT version_num FROM {schema}.alembic_version").fetchall()
         assert {"jobs", "frames", "correspondence_maps", "metrics", "loss_records"} <= tables
-        assert version == [("0001",)]
+        from alembic.script import ScriptDirectory
+
+        from service.db.session import MIGRATIONS
+
+        assert version == [(ScriptDirectory(str(MIGRATIONS)).get_current_head(),)]
+        assert version == [("0002",)]  # jobs.quality
     finally:
         with psycopg.connect(admin, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")

@@ -17,7 +17,8 @@ from solver.sequence import SequenceError
 
 TINY = dict(n_patches=4, code_size=32, encoder_widths=(16, 32), decoder_widths=(32, 32),
             points_per_frame=300, atlas_points=200, eval_points=400, rigid_copies=2,
-            mesh_resolution=6, log_every=5, max_input_points=600, refine_iterations=20)
+            mesh_resolution=6, log_every=5, max_input_points=600, refine_iterations=20,
+            recovery_attempts=0)  # one attempt: totals known (recovery: tests/test_quality.py)
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ test-artifacts/web/.
 
 from __future__ import annotations
 
+import io
 import itertools
 import os
 import socket
@@ -49,7 +50,10 @@ SAMPLE_ITERATIONS = 300
 TINY = {"n_patches": "4", "code_size": "32", "encoder_widths": "16, 32",
         "decoder_widths": "32, 32", "points_per_frame": "300", "atlas_points": "200",
         "eval_points": "400", "rigid_copies": "2", "mesh_resolution": "10",
-        "learning_rate": "0.01", "log_every": "10", "refine_iterations": "20"}
+        "learning_rate": "0.01", "log_every": "10", "refine_iterations": "20",
+        # Every frame with any seam strain is weak (never poor): the quality
+        # report's marks, banner and colours have something to show.
+        "quality_strain_check": "0", "quality_strain_poor": "10"}
 BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
 
 # Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.
@@ -308,6 +312,47 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
         th = page.locator(f"[data-testid=metrics] tr[data-metric={name}] th")
         assert label in th.inner_text(), (name, th.inner_text())
         assert meaning in (th.get_attribute("title") or ""), (name, th.get_attribute("title"))
+
+
+def test_viewer_shows_the_quality_report(server: str, sample_job: dict, page) -> None:
+    job = httpx.get(f"{server}/api/v1/jobs/{sample_job['id']}", timeout=10).json()
+    quality = job["quality"]
+    assert quality["verdict"] == "check" and quality["attempts"] == 1
+    assert quality["weak_frames"] == list(range(SAMPLE_FRAMES))
+    page.goto(f"{server}/#/jobs/{sample_job['id']}")
+    page.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready && tcsrViewer.quality",
+                           timeout=60_000)
+    banner = page.locator("[data-testid=quality]")
+    assert banner.is_visible() and "Quality: check" in banner.inner_text()
+    assert all(r in banner.inner_text() for r in quality["reasons"])
+    # One mark per weak frame under the slider; a mark shows its frame.
+    marks = page.locator("[data-testid=frame-marks] .frame-mark")
+    assert marks.count() == SAMPLE_FRAMES
+    marks.nth(2).click()
+    page.wait_for_function("tcsrViewer.frame === 2")
+    # Colour by the per-vertex strain: the legend says what it is, the colours
+    # change, and every vertex reads its own value from quality.npz.
+    before = _pixels(page)
+    page.select_option("[data-testid=display-mode]", "quality")
+    legend = page.locator("[data-testid=quality-legend]")
+    assert legend.is_visible() and "Seam strain" in legend.inner_text()
+    assert (np.abs(_pixels(page) - before).sum(axis=2) > 24).mean() > 0.01
+    _shot(page, "7-mode-quality")
+    url = f"{server}/api/v1/jobs/{sample_job['id']}/assets/quality.npz"
+    with np.load(io.BytesIO(httpx.get(url, timeout=30).content)) as q:
+        strain = q["strain"]
+    shown = np.array(page.evaluate(
+        "Array.from({length: tcsrViewer.mesh.geometry.attributes.position.count},"
+        " (_, i) => tcsrViewer.strainAt(i))"))
+    kept = strain[2][np.array(job_patch_ok(server, sample_job["id"]))]
+    np.testing.assert_allclose(np.sort(shown), np.sort(kept.ravel()), rtol=1e-6, atol=1e-7)
+    page.select_option("[data-testid=display-mode]", "texture")
+    assert not legend.is_visible()
+
+
+def job_patch_ok(server: str, job_id: str) -> list[bool]:
+    report = httpx.get(f"{server}/api/v1/jobs/{job_id}/assets/report.json", timeout=10).json()
+    return report["patch_ok"]
 
 
 def test_jobs_list_shows_the_job(server: str, sample_job: dict, page) -> None:

@@ -93,6 +93,9 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         assert its == sorted(set(its)), "loss history has duplicates or disorder"
         assert its[-1] == total + TINY["refine_iterations"] and its[0] <= 20
         report = json.loads(c.download(jid, "report.json", tmp_path / "r.json").read_text())
+        # The quality report reaches the job's answer (PostgreSQL's JSON column).
+        assert done["quality"]["verdict"] == report["quality"]["verdict"]
+        assert done["quality"]["weak_frames"] == report["quality"]["weak_frames"]
         resumed = [n for n in report["notes"] if n.startswith("resumed from iteration")]
         assert resumed, report["notes"]
         assert 0 < int(resumed[0].split()[-1]) <= at_kill["iteration"] + 50

@@ -38,7 +38,8 @@ from service.settings import Settings, get_settings
 from service.store import ArtifactStore
 
 log = logging.getLogger("tcsr.worker")
-COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "report.json")
+COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "quality.npz",
+          "report.json")
 
 
 @dataclass
@@ -361,10 +362,21 @@ class JobRunner:
             job.finished_at = now()
             job.eta_s = 0.0
             job.device = str(report.get("device", "")) or None
+            job.quality = quality_summary(report)
             if report.get("wall_s") is not None:
                 job.elapsed_s = max(job.elapsed_s, float(report["wall_s"]))
             self._record_elapsed(job)
         return "succeeded"
+
+
+def quality_summary(report: dict) -> dict | None:
+    """What the job's API answer carries of the report's quality section."""
+    quality = report.get("quality")
+    if not quality:
+        return None
+    return {"verdict": quality["verdict"], "reasons": quality["reasons"],
+            "weak_frames": quality["weak_frames"], "strain": quality["strain"],
+            "attempts": len(quality.get("attempts") or [1])}
 
 
 @shared_task(name=RUN_JOB, bind=True, acks_late=True, reject_on_worker_lost=True,

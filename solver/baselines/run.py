@@ -32,10 +32,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import solver
-from solver.api import Progress, _atomic_write, _save_npz
+from solver.api import Progress, _atomic_write, _save_npz, quality_settings
 from solver.baselines.nricp import NricpMatcher, NricpParams
 from solver.config import SolverConfig
 from solver.optimize import Cancelled, normalise_frames, resolve_device
+from solver.quality import assess
 from solver.sequence import validate_frames
 
 BASELINES = ("nricp", "cc")
@@ -141,6 +142,10 @@ def run_baseline(
     _save_npz(outdir / "correspondences.npz",
               offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
               track=np.concatenate(track), distance=np.concatenate(distance))
+    # Tracked points have no patches: every point is its own, so the strain
+    # measures how far each one moves against its neighbours (solver.quality).
+    quality, _, _ = assess(points, np.arange(points.shape[1]), frames, surface=list(points),
+                           settings=quality_settings(config))
     result = {
         "tcsr_version": solver.__version__,
         "method": config.method,
@@ -156,6 +161,9 @@ def run_baseline(
         "normalisation": {"centre": centre.tolist(), "scale": scale},
         "surface": False,
         "history": history,
+        "quality": {**quality.as_dict(), "attempts": [
+            {"attempt": 1, "seed": config.seed, "verdict": quality.verdict,
+             "strain": quality.score}]},
         "notes": notes,
     }
     _atomic_write(outdir / "report.json", lambda tmp: tmp.write_text(json.dumps(result, indent=1)))

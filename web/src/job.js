@@ -14,6 +14,7 @@ const ASSET_LABELS = {
   "input.npz": "Input point clouds as used (NPZ)",
   "correspondences.npz": "Correspondence maps (NPZ)",
   "surface.npz": "Surface grids (NPZ)",
+  "quality.npz": "Quality report per vertex and frame (NPZ)",
   "report.json": "Run report (JSON)",
 };
 
@@ -110,6 +111,7 @@ export function renderJob(root, id) {
     <section class="card"><h2>Loss curves</h2><canvas class="loss-chart" data-testid="loss-chart"></canvas></section>
     <section class="card result" hidden>
       <h2>Reconstruction</h2>
+      <div class="quality-verdict" data-testid="quality" hidden></div>
       <div class="viewer-host"></div>
       <p class="viewer-status muted" data-testid="viewer-status"></p>
     </section>
@@ -204,6 +206,16 @@ export function renderJob(root, id) {
     const label = (n) => ASSET_LABELS[n] || (/^frames\/(\d+)\.glb$/.test(n) ? `Frame ${Number(/\d+/.exec(n)[0]) + 1} surface (GLB)` : n);
     $(".downloads").innerHTML = Object.entries(links).sort(([a], [b]) => rank(a) - rank(b)).map(([name, url]) =>
       `<li><a href="${esc(withToken(url))}" download="${esc(name.replace(/\//g, "_"))}">${esc(label(name))}</a> <small class="muted">${esc(name)}</small></li>`).join("");
+    const verdict = $(".quality-verdict");
+    if (job.quality) {
+      const q = job.quality;
+      const said = { good: "good", check: "check the marked frames", poor: "poor: likely broken in places" };
+      verdict.hidden = false;
+      verdict.className = `quality-verdict ${q.verdict}`;
+      verdict.innerHTML = `<strong>Quality: ${esc(said[q.verdict] || q.verdict)}</strong>`
+        + `${q.attempts > 1 ? ` <small class="muted">(best of ${q.attempts} training attempts)</small>` : ""}`
+        + `<ul>${q.reasons.map((r) => `<li>${esc(r)}</li>`).join("")}</ul>`;
+    }
     const status = $(".viewer-status");
     viewer = createViewerPanel($(".viewer-host"));
     status.textContent = "Downloading the animated surface…";
@@ -217,6 +229,19 @@ export function renderJob(root, id) {
       status.textContent = "";
       showMessage(`The reconstruction cannot be shown: ${err.message}`);
       return;
+    }
+    if (job.quality && links["quality.npz"]) {
+      try {
+        const npz = await parseNpz(await fetchBinary(links["quality.npz"]));
+        const frameStrain = npz.get("frame_strain").data;
+        const check = Number(npz.get("frame_check").data[0]);
+        const poor = Number(npz.get("frame_poor").data[0]);
+        const frames = job.quality.weak_frames.map((frame) => ({
+          frame, strain: frameStrain[frame], verdict: frameStrain[frame] >= poor ? "poor" : "check" }));
+        viewer.setQuality({ strain: npz.get("strain"), frameStrain, check: +check.toFixed(3), poor: +poor.toFixed(3), frames });
+      } catch (err) {
+        status.textContent += ` The quality report could not be loaded (${err.message}).`;
+      }
     }
     try {
       const clouds = pointCloudsOf(await parseNpz(await fetchBinary(links["input.npz"] || `${API}/jobs/${encodeURIComponent(id)}/assets/input.npz`)));

@@ -11,7 +11,19 @@ export const MODES = {
   texture: "Checkerboard (UV texture)",
   patch: "Colour by patch",
   correspondence: "Colour by correspondence (UV position)",
+  quality: "Colour by seam strain (quality report)",
 };
+
+/** Colour of a seam strain s given the report's thresholds: green-grey below
+ * `check`, orange up to `poor`, red beyond. Returns [r, g, b] in 0..1 (linear). */
+export function strainColour(s, check, poor) {
+  const c = new THREE.Color();
+  if (!(s > 0)) return [0.62, 0.7, 0.62];
+  if (s < check) c.setRGB(0.62 + 0.3 * (s / check), 0.7, 0.62 - 0.3 * (s / check), THREE.SRGBColorSpace);
+  else if (s < poor) c.setRGB(0.98, 0.6, 0.15, THREE.SRGBColorSpace);
+  else c.setRGB(0.88, 0.15, 0.12, THREE.SRGBColorSpace);
+  return [c.r, c.g, c.b];
+}
 
 /** A distinct colour for patch p of P (golden-angle hues). Returns [r, g, b] in 0..1. */
 export function patchColour(p) {
@@ -148,7 +160,7 @@ export class Viewer {
     const coloured = new THREE.MeshStandardMaterial({
       vertexColors: true, side: THREE.DoubleSide, roughness: 0.7, metalness: 0.0,
     });
-    this.materials = { texture: textured, patch: coloured, correspondence: coloured };
+    this.materials = { texture: textured, patch: coloured, correspondence: coloured, quality: coloured };
 
     const n = g.attributes.position.count;
     const meta = this.mesh.userData?.tcsr || {};
@@ -191,9 +203,57 @@ export class Viewer {
     this.colourAttributes = {
       patch: new THREE.BufferAttribute(patchCols, 3),
       correspondence: new THREE.BufferAttribute(corrCols, 3),
+      quality: new THREE.BufferAttribute(new Float32Array(n * 3).fill(0.7), 3),
     };
     this.hasPatchIds = Boolean(patchAttr);
     this.hasRawUv = Boolean(rawUv);
+    this._patchIds = patchIds;
+    this._rawUv = rawUv;
+    if (this.quality) this._indexQuality();
+  }
+
+  /** The quality report of this reconstruction (quality.npz, docs/CONTRACTS.md):
+   * strain {data, shape: [T, P, R, R]} per grid vertex and frame, the per-frame
+   * strain, the thresholds, and the frames the report calls weak (with their
+   * verdicts). Enables the "quality" display mode and the slider's marks. */
+  setQuality({ strain, frameStrain, check, poor, frames = [] }) {
+    this.quality = { strain, frameStrain, check, poor, frames };
+    if (this.mesh) this._indexQuality();
+    if (this.mode === "quality") this.setMode("quality");
+    this._emit();
+  }
+
+  /** Each GLB vertex's index into one frame of the strain grid, from its patch and raw (u, v). */
+  _indexQuality() {
+    const [, P, R] = this.quality.strain.shape;
+    const n = this.mesh.geometry.attributes.position.count;
+    const index = new Int32Array(n);
+    for (let i = 0; i < n; i++) {
+      const p = Math.round(this._patchIds[i]);
+      const iu = this._rawUv ? Math.round(this._rawUv.getX(i) * (R - 1)) : 0;
+      const iv = this._rawUv ? Math.round(this._rawUv.getY(i) * (R - 1)) : 0;
+      index[i] = p < P ? (p * R + iu) * R + iv : -1;
+    }
+    this._qualityIndex = index;
+    this._qualityFrame = -1;
+  }
+
+  /** The seam strain of vertex i in the frame shown (0 without a report). */
+  strainAt(i) {
+    if (!this.quality || !this._qualityIndex) return 0;
+    const [T, P, R] = this.quality.strain.shape;
+    const k = Math.min(this.frame, T - 1);
+    const j = this._qualityIndex[i];
+    return j < 0 ? 0 : this.quality.strain.data[k * P * R * R + j];
+  }
+
+  _updateQualityColours() {
+    if (this.mode !== "quality" || !this.quality || !this._qualityIndex || this._qualityFrame === this.frame) return;
+    const attr = this.colourAttributes.quality;
+    const { check, poor } = this.quality;
+    for (let i = 0; i < attr.count; i++) attr.array.set(strainColour(this.strainAt(i), check, poor), 3 * i);
+    attr.needsUpdate = true;
+    this._qualityFrame = this.frame;
   }
 
   setMode(mode) {
@@ -202,6 +262,8 @@ export class Viewer {
     if (this.mesh) {
       this.mesh.material = this.materials[mode];
       if (mode !== "texture") this.mesh.geometry.setAttribute("color", this.colourAttributes[mode]);
+      this._qualityFrame = -1;
+      this._updateQualityColours();
       this.mesh.material.needsUpdate = true;
     }
     this.requestRender();
@@ -254,6 +316,7 @@ export class Viewer {
     const k = Math.floor(t);
     const changed = k !== this.frame;
     this.frame = k;
+    this._updateQualityColours();
     this._updatePoints();
     this._updateMarker();
     this.requestRender();
@@ -417,7 +480,8 @@ export function createViewerPanel(host) {
       <div class="viewer-controls">
         <button type="button" class="play" data-testid="play">▶ Play</button>
         <label class="grow">Frame <span class="frame-label">0 / 0</span>
-          <input type="range" class="frame-slider" data-testid="frame-slider" min="0" max="0" value="0" step="1"></label>
+          <span class="slider-wrap"><input type="range" class="frame-slider" data-testid="frame-slider" min="0" max="0" value="0" step="1">
+          <span class="frame-marks" data-testid="frame-marks" hidden></span></span></label>
         <label>Speed <select class="speed">
           <option value="0.25">0.25×</option><option value="0.5">0.5×</option>
           <option value="1" selected>1×</option><option value="2">2×</option><option value="4">4×</option>
@@ -429,6 +493,9 @@ export function createViewerPanel(host) {
         </select></label>
         <label><input type="checkbox" class="points" data-testid="show-points"> Input points of this frame</label>
         <button type="button" class="clear-pick" hidden>Clear marker</button>
+      </div>
+      <p class="quality-legend muted" data-testid="quality-legend" hidden></p>
+      <div class="viewer-controls">
         <span class="pick-hint muted">Click the surface to follow a point through the frames.</span>
       </div>
     </div>`;
@@ -441,7 +508,28 @@ export function createViewerPanel(host) {
   $(".mode").addEventListener("change", (e) => v.setMode(e.target.value));
   $(".points").addEventListener("change", (e) => v.setShowPoints(e.target.checked));
   $(".clear-pick").addEventListener("click", () => v.clearPick());
+  const marks = $(".frame-marks");
+  let marked = null;
   v.onChange(() => {
+    if (v.quality && marked !== v.quality) {
+      // One mark per weak frame, placed under the slider where that frame sits.
+      marked = v.quality;
+      const last = Math.max(1, v.frameCount - 1);
+      marks.innerHTML = v.quality.frames.map(({ frame, verdict, strain }) =>
+        `<button type="button" class="frame-mark ${verdict}" data-frame="${frame}" style="left:${(100 * frame) / last}%"
+          title="frame ${frame + 1}: ${verdict === "poor" ? "likely broken" : "weak"} (seam strain ${Number(strain).toFixed(3)})"
+          aria-label="frame ${frame + 1} ${verdict}"></button>`).join("");
+      marks.hidden = !v.quality.frames.length;
+      marks.querySelectorAll(".frame-mark").forEach((b) =>
+        b.addEventListener("click", () => { v.pause(); v.setFrame(Number(b.dataset.frame)); }));
+    }
+    const legend = $(".quality-legend");
+    legend.hidden = v.mode !== "quality";
+    if (v.quality) {
+      legend.textContent = `Seam strain: how far each patch has moved against its neighbouring patches in this frame, compared with the rest of the sequence, in units of the first frame's largest side; orange from ${v.quality.check}, red from ${v.quality.poor}, where the surface points are likely matched to the wrong part of the shape. Marks under the slider are the frames the quality report calls weak.`;
+    } else {
+      legend.textContent = "This reconstruction has no quality report.";
+    }
     slider.max = String(Math.max(0, v.frameCount - 1));
     if (document.activeElement !== slider || v.playing) slider.value = String(v.frame);
     $(".frame-label").textContent = `${v.frame + 1} / ${v.frameCount}`;

@@ -1,0 +1,251 @@
+"""A quality report without ground truth: where a reconstruction is likely wrong.
+
+A reconstruction claims that row m of every frame is the same material point.
+When it breaks, a patch slides along the surface onto the wrong part of the
+shape (a leg's patch onto the next leg) for a block of frames, while every
+frame still fits its cloud. Inside a patch, metric consistency keeps the
+material points together; *between* patches nothing does. So the report
+watches the seams:
+
+- the seam neighbours of a sample point m are the K sample points of *other*
+  patches within `seam_radius` of it in the middle frame (3 sample spacings
+  where the sample is sparse);
+- the seam strain of m in frame t is the median over those neighbours n of
+  | |x_t(m) - x_t(n)| - d*(m, n) |, with d*(m, n) the median over frames of
+  that distance: two points a few millimetres apart on the skin stay about
+  that far apart in every frame, unless one of their patches slid;
+- a frame's score is the 99th percentile of its points' strain; a frame is
+  weak (check) or broken (poor) above `frame_check` / `frame_poor`, and the
+  run's verdict is its worst frame's.
+
+Lengths are in the evaluation protocol's units (the first cloud's largest
+bounding-box side is 1; EVALUATION.md's gross match is 0.141 away), so the
+thresholds carry over between sequences. Coverage (input points far from
+the surface) and collapsed patches are reported alongside. numpy and scipy
+only, so the service can read what it writes. docs/quality.md has the
+validation against ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+VERDICTS = ("good", "check", "poor")
+
+
+@dataclass(frozen=True)
+class QualitySettings:
+    """How the report measures and judges (protocol units, see above).
+
+    seam_neighbours, seam_radius: K and the radius of the seam neighbourhoods.
+    frame_check, frame_poor: a frame's 99th-percentile seam strain from which
+        it is weak / broken.
+    coverage_distance: an input point farther than this plus 3 times the
+        frame's median point-to-surface distance (its noise) from the surface
+        is uncovered; coverage_check: the share of a frame's points that may
+        be uncovered before the frame is weak.
+    """
+
+    seam_neighbours: int = 8
+    seam_radius: float = 0.05
+    frame_check: float = 0.10
+    frame_poor: float = 0.13
+    coverage_distance: float = 0.03
+    coverage_check: float = 0.02
+
+
+def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's nearest points of other patches within radius (or 3
+    times the sample's median spacing, where that is larger).
+
+    Args:
+        points: (M, 3) one frame's sample; patch: (M,) their patch indices.
+    Returns:
+        neighbours (M, count) int64 (0 where missing) and valid (M, count) bool.
+    """
+    probe = min(len(points), 8 * count)
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
+    radius = max(radius, 3 * spacing)  # a sparse sample still finds its seams
+    dist, idx = tree.query(points, k=probe)
+    ok = (patch[idx] != patch[:, None]) & (dist < radius)
+    order = np.argsort(~ok, axis=1, kind="stable")[:, :count]
+    neighbours = np.take_along_axis(idx, order, axis=1)
+    valid = np.take_along_axis(ok, order, axis=1)
+    return np.where(valid, neighbours, 0), valid
+
+
+def seam_strain(points: np.ndarray, patch: np.ndarray, unit: float,
+                settings: QualitySettings) -> tuple[np.ndarray, np.ndarray]:
+    """(T, M) each sample point's seam strain per frame (protocol units) and
+    (M,) whether it has seam neighbours at all (0 strain where not).
+
+    Args:
+        points: (T, M, 3), row m the same material point in every frame.
+        patch: (M,) patch of each row.
+        unit: the length that is 1 in protocol units.
+    """
+    points = np.asarray(points, dtype=np.float64) / unit
+    middle = len(points) // 2
+    neighbours, valid = seam_neighbours(points[middle], np.asarray(patch),
+                                        settings.seam_neighbours, settings.seam_radius)
+    measured = valid.any(axis=1)
+    strain = np.zeros(points.shape[:2], dtype=np.float32)
+    if not measured.any():
+        return strain, measured
+    rows = np.flatnonzero(measured)
+    nb, ok = neighbours[rows], valid[rows]
+    # (T, R, K) distances of each measured point to its seam neighbours.
+    dist = np.linalg.norm(points[:, rows, None, :] - points[:, nb, :], axis=3)
+    rest = np.median(dist, axis=0)
+    deviation = np.where(ok[None], np.abs(dist - rest[None]), np.nan)
+    strain[:, rows] = np.nanmedian(deviation, axis=2)
+    return strain, measured
+
+
+@dataclass
+class QualityReport:
+    """The verdict, its reasons and per-frame scores (see the module docstring)."""
+
+    verdict: str  # good, check, poor
+    reasons: list[str]
+    strain: float  # the worst frame's score
+    frames: list[dict]  # per frame: strain (99th percentile), uncovered share, verdict
+    weak_frames: list[int]
+    collapsed_patches: list[int]
+    settings: dict
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def score(self) -> float:
+        """One number to compare runs of one sequence by (lower is better)."""
+        return self.strain
+
+
+def coverage(surface: np.ndarray, cloud: np.ndarray) -> np.ndarray:
+    """(N,) distance of each cloud point (N, 3) to the nearest surface point (V, 3)."""
+    dist, _ = cKDTree(np.asarray(surface, dtype=np.float64)).query(cloud)
+    return dist
+
+
+def assess(
+    points: np.ndarray,
+    patch: np.ndarray,
+    clouds: list[np.ndarray],
+    *,
+    surface: list[np.ndarray] | None = None,
+    patch_ok: np.ndarray | None = None,
+    settings: QualitySettings | None = None,
+) -> tuple[QualityReport, np.ndarray, np.ndarray]:
+    """Judge a reconstruction from its own outputs and its input.
+
+    Args:
+        points: (T, M, 3) the scoring sample (row m the same material point in
+            every frame), in the clouds' coordinates.
+        patch: (M,) the patch of each row.
+        clouds: T input clouds (N_k, 3).
+        surface: T arrays (V_k, 3) of points on each frame's surface, dense
+            (a few times the clouds' density), for the coverage check; None
+            skips it.
+        patch_ok: (P,) bool, False for collapsed patches.
+    Returns:
+        The report, the strain (T, M) of every sample point and (M,) whether
+        it was measured (has seam neighbours).
+    """
+    settings = settings or QualitySettings()
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 3 or points.shape[0] != len(clouds):
+        raise ValueError(f"points must be (T={len(clouds)}, M, 3), got {points.shape}")
+    if np.shape(patch) != points.shape[1:2]:
+        raise ValueError(f"patch must be ({points.shape[1]},), got {np.shape(patch)}")
+    first = np.asarray(clouds[0], dtype=np.float64)
+    unit = float((first.max(axis=0) - first.min(axis=0)).max())
+    if not np.isfinite(unit) or unit <= 0:
+        raise ValueError("the first cloud has zero extent")
+    strain, measured = seam_strain(points, patch, unit, settings)
+    per_frame = (np.quantile(strain[:, measured], 0.99, axis=1) if measured.any()
+                 else np.zeros(len(points)))
+
+    uncovered = np.zeros(len(clouds))
+    if surface is not None:
+        for t, (surf, cloud) in enumerate(zip(surface, clouds, strict=True)):
+            dist = coverage(surf, cloud) / unit
+            far = dist > settings.coverage_distance + 3 * np.median(dist)
+            uncovered[t] = float(far.mean())
+
+    frames, weak = [], []
+    for t in range(len(clouds)):
+        level = ("poor" if per_frame[t] >= settings.frame_poor
+                 else "check" if per_frame[t] >= settings.frame_check
+                 or uncovered[t] >= settings.coverage_check else "good")
+        if level != "good":
+            weak.append(t)
+        frames.append({"frame": t, "strain": round(float(per_frame[t]), 5),
+                       "uncovered": round(float(uncovered[t]), 5), "verdict": level})
+
+    broken = [t for t in weak if frames[t]["verdict"] == "poor"]
+    strained = [t for t in weak if settings.frame_check <= per_frame[t] < settings.frame_poor]
+    holes = [t for t in range(len(clouds)) if uncovered[t] >= settings.coverage_check]
+    collapsed = [] if patch_ok is None else np.flatnonzero(~np.asarray(patch_ok)).tolist()
+    reasons: list[str] = []
+    if broken:
+        reasons.append(f"frames {frame_ranges(broken)}: patches slid against their neighbours "
+                       f"(seam strain up to {per_frame.max():.3f}); material points there are "
+                       f"likely matched to the wrong part of the shape")
+    if strained:
+        reasons.append(f"frames {frame_ranges(strained)}: patches strained against their "
+                       f"neighbours; check the correspondences there")
+    if holes:
+        reasons.append(f"frames {frame_ranges(holes)}: parts of the input are not covered "
+                       f"by the surface (up to {uncovered.max():.1%} of the points)")
+    if collapsed:
+        reasons.append(f"patches {collapsed} collapsed and were dropped")
+    verdict = "poor" if broken else "check" if weak else "good"
+    if not reasons:
+        reasons.append("every patch moves with its neighbours in every frame, and the surface "
+                       "covers the input")
+    report = QualityReport(verdict, reasons, round(float(per_frame.max()), 5), frames, weak,
+                           collapsed, asdict(settings))
+    return report, strain, measured
+
+
+def frame_ranges(frames: list[int]) -> str:
+    """'0-7, 12, 30-34' from sorted frame indices."""
+    parts, start = [], None
+    for i, t in enumerate(frames):
+        if start is None:
+            start = t
+        if i + 1 == len(frames) or frames[i + 1] != t + 1:
+            parts.append(str(start) if start == t else f"{start}-{t}")
+            start = None
+    return ", ".join(parts)
+
+
+def vertex_strain(strain: np.ndarray, measured: np.ndarray, patch: np.ndarray, uv: np.ndarray,
+                  patch_ok: np.ndarray, resolution: int) -> np.ndarray:
+    """The sample's seam strain carried to the surface grids, for colouring.
+
+    Each grid vertex (patch p, u, v) takes the strain of the nearest measured
+    sample point of patch p in the unit square (a patch's interior has no
+    seam neighbours of its own; it moves with its seams).
+    Args:
+        strain: (T, M); measured: (M,) bool; patch: (M,); uv: (M, 2).
+        patch_ok: (P,) bool; resolution: R of the grids.
+    Returns:
+        (T, P, R, R) float32, 0 on collapsed patches and patches never measured.
+    """
+    axis = np.linspace(0.0, 1.0, resolution)
+    grid_uv = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    out = np.zeros((strain.shape[0], len(patch_ok), resolution * resolution), dtype=np.float32)
+    for p in np.flatnonzero(patch_ok):
+        rows = np.flatnonzero((np.asarray(patch) == p) & measured)
+        if rows.size:
+            _, near = cKDTree(uv[rows]).query(grid_uv)
+            out[:, p] = strain[:, rows[near]]
+    return out.reshape(strain.shape[0], len(patch_ok), resolution, resolution)
