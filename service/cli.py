@@ -186,6 +186,10 @@ def submit(args: argparse.Namespace) -> int:
         print(f"{job['status']}" + (f": {job['error']}" if job.get("error") else ""))
         for name, value in (job.get("metrics") or {}).items():
             print(f"  {name} = {value:.4g}")
+        if job.get("quality"):
+            print(f"quality: {job['quality']['verdict']}")
+            for reason in job["quality"]["reasons"]:
+                print(f"  - {reason}")
         return 0 if job["status"] == "succeeded" else 1
 
 
@@ -203,8 +207,10 @@ def status(args: argparse.Namespace) -> int:
         print(json.dumps(data, indent=2))
         return 0
     for job in [data] if args.job else data["items"]:
+        quality = f"  quality: {job['quality']['verdict']}" if job.get("quality") else ""
         print(f"{job['id']}  {job['status']:<9} {job['progress']:5.1f}%  {job['stage']:<14} "
-              f"{job['name']}" + (f"  error: {job['error']}" if job.get("error") else ""))
+              f"{job['name']}" + (f"  error: {job['error']}" if job.get("error") else "")
+              + quality)
     return 0
 
 

@@ -99,8 +99,12 @@ def seam_strain(points: np.ndarray, patch: np.ndarray, unit: float,
         return strain, measured
     rows = np.flatnonzero(measured)
     nb, ok = neighbours[rows], valid[rows]
-    # (T, R, K) distances of each measured point to its seam neighbours.
-    dist = np.linalg.norm(points[:, rows, None, :] - points[:, nb, :], axis=3)
+    # (T, R, K) distances of each measured point to its seam neighbours, a
+    # block of frames at a time (memory: T R K floats, not three times that).
+    dist = np.empty((len(points), rows.size, nb.shape[1]), dtype=np.float32)
+    for lo in range(0, len(points), 32):
+        block = points[lo:lo + 32]
+        dist[lo:lo + 32] = np.linalg.norm(block[:, rows, None, :] - block[:, nb, :], axis=3)
     rest = np.median(dist, axis=0)
     deviation = np.where(ok[None], np.abs(dist - rest[None]), np.nan)
     strain[:, rows] = np.nanmedian(deviation, axis=2)

@@ -345,9 +345,13 @@ def test_cli_submit_wait_status_download(server, tmp_path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     jid, status = r.stdout.split()[:2]
     assert status == "succeeded" and "%" in r.stderr
+    verdict = httpx.get(f"{server.url}/api/v1/jobs/{jid}",
+                        headers={"Authorization": f"Bearer {TOKENS['alice']}"}).json()["quality"]
+    assert f"quality: {verdict['verdict']}" in r.stdout.splitlines()
     r = subprocess.run([TCSR, "status", jid, *common], capture_output=True, text=True,
                        env=base_env())
     assert r.returncode == 0 and "succeeded" in r.stdout
+    assert f"quality: {verdict['verdict']}" in r.stdout
     out = tmp_path / "out"
     r = subprocess.run([TCSR, "download", jid, "animation.glb", "frames/1.glb", *common,
                         "--out", str(out)], capture_output=True, text=True, env=base_env())
