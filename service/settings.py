@@ -34,6 +34,12 @@ class Settings(BaseSettings):
     web_dir: Path | None = Field(
         None, description="built front end served at /; default web/dist, else web/")
     device: str = Field("auto", description="solver device for workers (auto, cpu, cuda)")
+    worker_concurrency: int = Field(
+        1, ge=1, le=256, description="jobs one `tcsr worker` runs at once (its --concurrency); "
+        "the embedded worker runs one")
+    solver_threads: int = Field(
+        0, ge=0, le=1024, description="CPU threads a job uses; 0: the cores the worker may "
+        "run on divided by worker_concurrency (solver.threads)")
     # limits
     max_upload_bytes: int = 512 * 1024**2
     max_frames: int = 1000

@@ -28,6 +28,7 @@ from solver.correspondence import (
     sample_frames,
     surface_points,
 )
+from solver.eta import StepClock
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.quality import QualityReport, QualitySettings, assess, vertex_strain
 from solver.reconstruction import Reconstruction
@@ -210,7 +211,7 @@ class _Attempts:
         self.log: list[dict] = []
         self.notes = notes  # the run's, appended to
         self.resume = resume
-        self.resumed_at, self.clock = 0, time.monotonic()
+        self.clock = StepClock.for_config(prepared.config)
         if resume and self.ledger.exists():
             self.log = json.loads(self.ledger.read_text())
             self.current = len(self.log)
@@ -247,8 +248,15 @@ class _Attempts:
             if saved["config"]["seed"] == trainer.config.seed:  # this attempt's own
                 trainer.load(self.checkpoint)
                 self.notes.append(f"resumed from iteration {trainer.state.iteration}")
-        self.resumed_at, self.clock = trainer.state.iteration, time.monotonic()
-        trainer.run(on_log=on_log, should_stop=should_stop, checkpoint_path=self.checkpoint)
+        self.clock = StepClock.for_config(trainer.config, start=trainer.state.iteration)
+        skipping = trainer.config.skip_dead_encoder
+
+        def timed(iteration: int, losses: dict[str, float], elapsed: float) -> None:
+            encoder_on = skipping and trainer.state.encoder_constant_from is None
+            self.clock.tick(iteration, encoder_on=encoder_on)
+            on_log(iteration, losses, elapsed)
+
+        trainer.run(on_log=timed, should_stop=should_stop, checkpoint_path=self.checkpoint)
         trainer.save(self.checkpoint)
         outcome = self._judge(k, trainer)
         self.log.append({"attempt": k + 1, "seed": outcome.seed, "verdict": outcome.verdict,
@@ -342,9 +350,8 @@ def run_reconstruction(
         span, total = 1.0 - offset, total_steps(config, len(frames)) + k * steps
 
         def on_log(iteration: int, losses: dict[str, float], elapsed: float, k: int = k) -> None:
-            done = iteration - attempts.resumed_at
-            rate = (time.monotonic() - attempts.clock) / max(done, 1)
-            eta = rate * (steps - iteration) + refine_prior
+            left = attempts.clock.eta()  # ticked by the attempt (solver.eta)
+            eta = None if left is None else left + refine_prior
             report_progress("optimising", k * steps + iteration,
                             train_share * iteration / steps, losses, eta)
 

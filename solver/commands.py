@@ -26,6 +26,8 @@ def add_reconstruct_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from OUTDIR/checkpoint.pt")
     p.add_argument("--glb", action="store_true", help="also write animation.glb and frames/*.glb")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, default=0,
+                   help="CPU threads (default 0: every core this process may run on)")
     tun = p.add_argument_group("solver parameters (defaults from the preset)")
     for name, spec in parameter_schema().items():
         flag = "--" + name.replace("_", "-")
@@ -48,6 +50,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     from solver.api import Cancelled, Progress, run_reconstruction
     from solver.config import make_config
     from solver.sequence import SequenceError, load_sequence
+    from solver.threads import job_threads, use_threads
 
     overrides = {name: getattr(args, name) for name in parameter_schema()
                  if getattr(args, name) is not None}
@@ -57,7 +60,16 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     except (ValueError, SequenceError) as exc:
         print(f"tcsr reconstruct: error: {exc}", file=sys.stderr)
         return 2
-    bar = None if args.quiet else tqdm(total=config.iterations, unit="it", dynamic_ncols=True)
+    try:
+        use_threads(job_threads(threads=args.threads))
+    except ValueError as exc:
+        print(f"tcsr reconstruct: error: {exc}", file=sys.stderr)
+        return 2
+    # The bar shows the solver's own estimate of the time left (solver.eta),
+    # which knows that late steps cost more, rather than tqdm's average rate.
+    bar = None if args.quiet else tqdm(
+        total=config.iterations, unit="it", dynamic_ncols=True,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
 
     def progress(p: Progress) -> None:
         if bar is None:
@@ -68,7 +80,9 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
         if p.stage in ("optimising", "refining"):
             bar.update(p.iteration - bar.n)
             shown = {k: f"{v:.2e}" for k, v in p.losses.items() if k != "total"}
-            bar.set_postfix(shown, refresh=False)
+            left = "?" if p.eta_s is None else tqdm.format_interval(p.eta_s)
+            bar.set_postfix_str(f"left {left}, " + ", ".join(f"{k}={v}" for k, v in shown.items()),
+                                refresh=False)
         bar.refresh()
 
     try:

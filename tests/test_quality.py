@@ -165,10 +165,13 @@ def test_the_cli_prints_the_verdict(tmp_path) -> None:
              for arg in (f"--{name.replace('_', '-')}", *str(value).split())]
     tcsr = str(Path(sys.executable).with_name("tcsr"))
     result = subprocess.run([tcsr, "reconstruct", str(source), "-o", str(tmp_path / "out"),
-                             "--quiet", "--iterations", "15", *flags],
+                             "--threads", "1", "--iterations", "15", "--log-every", "5",
+                             *flags],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "out/report.json").read_text())
+    assert report["threads"] == 1
+    assert "left " in result.stderr  # the bar's time left is the solver's estimate
     lines = result.stdout.splitlines()
     assert f"quality: {report['quality']['verdict']}" in lines
     assert all(f"  - {r}" in lines for r in report["quality"]["reasons"])

@@ -25,6 +25,7 @@ from test_service_support import (
 )
 
 from service.client import Client
+from solver.threads import available_cores
 
 pytestmark = pytest.mark.server
 
@@ -45,9 +46,9 @@ def cluster(tmp_path_factory):
     api = Server(root / "shared", env, no_worker=True)
     workers: list[Proc] = []
 
-    def start_worker(name: str) -> Proc:
-        w = Proc([TCSR, "worker", "--hostname", f"{name}@test", "--loglevel", "INFO"], env,
-                 root / f"{name}.log")
+    def start_worker(name: str, *extra: str) -> Proc:
+        w = Proc([TCSR, "worker", "--hostname", f"{name}@test", "--loglevel", "INFO", *extra],
+                 env, root / f"{name}.log")
         workers.append(w)
         return w
 
@@ -84,7 +85,7 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         w.kill()
         at_kill = c.job(jid)
         assert at_kill["status"] == "running" and at_kill["iteration"] < total
-        w3 = cluster["start_worker"]("w3")
+        w3 = cluster["start_worker"]("w3", "--threads", "1")
         done = c.wait(jid, timeout=240)
         assert done["status"] == "succeeded", (done["error"], w3.output()[-3000:])
         assert done["attempts"] == 2 and done["worker"].startswith("w3@test")
@@ -93,6 +94,7 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         assert its == sorted(set(its)), "loss history has duplicates or disorder"
         assert its[-1] == total + TINY["refine_iterations"] and its[0] <= 20
         report = json.loads(c.download(jid, "report.json", tmp_path / "r.json").read_text())
+        assert report["threads"] == 1  # the worker's --threads
         # The quality report reaches the job's answer (PostgreSQL's JSON column).
         assert done["quality"]["verdict"] == report["quality"]["verdict"]
         assert done["quality"]["weak_frames"] == report["quality"]["weak_frames"]
@@ -126,7 +128,7 @@ def test_stopped_worker_hands_its_job_back(cluster, tmp_path) -> None:
         assert w.proc.returncode is not None
         back = c.job(jid)
         assert back["status"] == "queued" and back["stage"] == "interrupted", back
-        cluster["start_worker"]("w5")
+        cluster["start_worker"]("w5", "--concurrency", "2")
         info = wait_for(lambda: (i := c.info())["workers"] and i, 60, "worker w5")
         assert info["workers"] == ["w5@test"] and info["embedded_worker"] is False
         done = c.wait(jid, timeout=240)
@@ -137,6 +139,9 @@ def test_stopped_worker_hands_its_job_back(cluster, tmp_path) -> None:
         assert points.shape == (300, 3) and nearest.max() < 300
         glb = c.download(jid, "animation.glb", tmp_path / "a.glb")
         assert glb.read_bytes()[:4] == b"glTF"
+        # Two jobs at once share the cores: each gets its half (solver.threads).
+        report = json.loads(c.download(jid, "report.json", tmp_path / "r.json").read_text())
+        assert report["threads"] == max(1, available_cores() // 2)
     # the rows are in PostgreSQL, in the test's own schema
     with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test") as conn:
         n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "

@@ -237,6 +237,10 @@ class JobRunner:
     def _run(self, job: Job) -> str:
         from solver.api import Cancelled, run_reconstruction
         from solver.config import SolverConfig, has_surface
+        from solver.threads import job_threads, use_threads
+
+        settings = self.ctx.settings
+        use_threads(job_threads(settings.worker_concurrency, settings.solver_threads))
 
         store = self.ctx.store
         outdir = store.path(self.job_id, "run")
