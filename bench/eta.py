@@ -37,6 +37,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--keep", default=None, help="keep the run folder here")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -49,8 +50,8 @@ def main() -> int:
     def progress(p: Progress) -> None:
         records.append((time.monotonic() - started, p.stage, p.iteration, p.eta_s))
 
-    with tempfile.TemporaryDirectory() as out:
-        report = run_reconstruction(clouds, config, out, progress=progress)
+    with tempfile.TemporaryDirectory() as scratch:
+        report = run_reconstruction(clouds, config, args.keep or scratch, progress=progress)
     steps = report["iterations"]
     refine = report["refinement"] or {}
     end = next(t for t, stage, *_ in records if stage in ("sampling", "writing"))
