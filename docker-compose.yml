@@ -3,6 +3,8 @@
 #
 #   TCSR_TOKENS="alice:SECRET" docker compose up --build
 #   docker compose up --scale worker=4                 # more CPU workers
+#     (a job uses its container's cores, or its --cpus quota, divided by the
+#     worker's --concurrency: give each worker `cpus:` when several share a host)
 #   docker compose --profile gpu up worker-gpu         # a worker on the host's GPU
 #
 # The API listens on all interfaces, so auth is on: set TCSR_TOKENS

@@ -11,17 +11,36 @@ may run on, divided by the jobs that run at once on them.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import torch
 
 
 def available_cores() -> int:
-    """The number of cores this process may run on (its CPU affinity, which a
-    container's cpuset or `taskset` narrows), at least 1."""
+    """The number of cores this process may run on: its CPU affinity (which a
+    container's cpuset or `taskset` narrows), or fewer where its cgroup's CPU
+    quota allows less (`docker run --cpus`, a Kubernetes limit); at least 1."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    quota = cgroup_cpu_limit()
+    return max(1, min(cores, quota) if quota else cores)
+
+
+def cgroup_cpu_limit(path: Path = Path("/sys/fs/cgroup/cpu.max")) -> int | None:
+    """Whole CPUs the cgroup v2 quota allows (`QUOTA PERIOD` in cpu.max, floored,
+    at least 1), or None without a quota. The standard library has no reader."""
+    try:
+        quota, period = path.read_text().split()[:2]
+    except (OSError, ValueError):
+        return None
+    if quota == "max":
+        return None
+    try:
+        return max(1, int(quota) // max(int(period), 1))
+    except ValueError:
+        return None
 
 
 def job_threads(concurrency: int = 1, threads: int = 0) -> int:

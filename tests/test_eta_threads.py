@@ -8,7 +8,7 @@ import torch
 
 from solver.config import make_config
 from solver.eta import EXPECTED_ENCODER_SKIP, LATE_STEP_COST, WINDOW_S, StepClock
-from solver.threads import available_cores, job_threads, use_threads
+from solver.threads import available_cores, cgroup_cpu_limit, job_threads, use_threads
 
 
 class FakeClock:
@@ -123,3 +123,14 @@ def test_use_threads_sets_torch() -> None:
             use_threads(0)
     finally:
         torch.set_num_threads(before)
+
+
+def test_cgroup_quota_is_read(tmp_path) -> None:
+    limit = tmp_path / "cpu.max"
+    limit.write_text("max 100000\n")
+    assert cgroup_cpu_limit(limit) is None
+    limit.write_text("250000 100000\n")
+    assert cgroup_cpu_limit(limit) == 2
+    limit.write_text("50000 100000\n")
+    assert cgroup_cpu_limit(limit) == 1
+    assert cgroup_cpu_limit(tmp_path / "missing") is None
