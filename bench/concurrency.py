@@ -27,14 +27,13 @@ import platform
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.service import free_port
+from bench.service import start_server
 from solver.threads import available_cores, job_threads
 
 TCSR = str(Path(sys.executable).with_name("tcsr"))
@@ -80,19 +79,9 @@ def cli_runs(sequence: Path, out: Path, steps: int, threads: list[int]) -> list[
 
 def service_run(sequence: Path, data_dir: Path, steps: int) -> dict:
     """One job through `tcsr serve` (SQLite, embedded worker); its report."""
-    port = free_port()
+    server, url = start_server(data_dir, worker=True)
     env = {k: v for k, v in os.environ.items() if not k.startswith("TCSR_")}
-    server = subprocess.Popen([TCSR, "serve", "--port", str(port), "--data-dir", str(data_dir)],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)
-    url = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(300):
-            try:
-                if httpx.get(f"{url}/api/v1/health", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.2)
         flags = [a for key, value in params(steps).items() for a in ("--param", f"{key}={value}")]
         submit = subprocess.run([TCSR, "submit", str(sequence), "--server", url, "--wait",
                                  *flags], capture_output=True, text=True, env=env)

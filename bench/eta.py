@@ -29,7 +29,7 @@ from bench.accuracy import prepare
 def main() -> int:
     import torch
 
-    from solver.api import REFINE_SECONDS_PER_VERTEX_STEP, Progress, run_reconstruction
+    from solver.api import Progress, refine_seconds_prior, run_reconstruction
     from solver.config import make_config
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -57,8 +57,7 @@ def main() -> int:
     end = next(t for t, stage, *_ in records if stage in ("sampling", "writing"))
     opt = [(t, it, eta) for t, stage, it, eta in records
            if stage == "optimising" and eta is not None]
-    refine_prior = (REFINE_SECONDS_PER_VERTEX_STEP * config.refine_iterations * len(clouds)
-                    * config.n_patches * config.mesh_resolution**2)
+    refine_prior = refine_seconds_prior(config, len(clouds))
     t0, it0 = opt[0][0], opt[0][1]  # the average rate is timed from the first report
     moments = [30, 60, 120] + [f * end for f in (0.25, 0.5, 0.75, 0.9)]
     print(f"{args.sequence}, {steps} steps, {torch.get_num_threads()} threads: optimisation "

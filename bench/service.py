@@ -38,12 +38,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
+def start_server(data_dir: Path, worker: bool = False) -> tuple[subprocess.Popen, str]:
+    """A `tcsr serve` on a free loopback port (SQLite; the embedded worker only
+    with `worker`), once it answers /health: (process, base URL)."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("TCSR_")}
     proc = subprocess.Popen(
         [str(Path(sys.executable).with_name("tcsr")), "serve", "--port", str(port),
-         "--data-dir", str(data_dir), "--no-worker"],
+         "--data-dir", str(data_dir), *([] if worker else ["--no-worker"])],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):

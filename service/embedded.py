@@ -36,6 +36,9 @@ class EmbeddedWorker:
 
     def start(self, timeout: float = 60.0) -> None:
         """Start the worker and wait until it consumes."""
+        settings = getattr(self.app, "tcsr_settings", None)
+        if settings is not None:  # one job at a time: it owns every core (solver.threads)
+            self.app.tcsr_settings = settings.model_copy(update={"worker_concurrency": 1})
         self.app.loader.import_default_modules()
         self.controller = _Controller(
             app=self.app, hostname=self.hostname, pool="solo", concurrency=1,

@@ -45,6 +45,12 @@ REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refin
 REFINE_SECONDS_PER_VERTEX_STEP = 1e-6
 
 
+def refine_seconds_prior(config: SolverConfig, n_frames: int) -> float:
+    """The refinement's expected seconds (0 when it is off), before it starts."""
+    return (REFINE_SECONDS_PER_VERTEX_STEP * config.refine_iterations * n_frames
+            * config.n_patches * config.mesh_resolution**2)
+
+
 @dataclass
 class Progress:
     """A progress report. fraction is 0..1 of the whole run and never decreases."""
@@ -211,7 +217,7 @@ class _Attempts:
         self.log: list[dict] = []
         self.notes = notes  # the run's, appended to
         self.resume = resume
-        self.clock = StepClock.for_config(prepared.config)
+        self.clock: StepClock | None = None  # the current attempt's (set by train)
         if resume and self.ledger.exists():
             self.log = json.loads(self.ledger.read_text())
             self.current = len(self.log)
@@ -327,8 +333,7 @@ def run_reconstruction(
 
     refining = config.refine_iterations
     train_share = OPTIMISING_SHARE * (1 - REFINING_SHARE if refining else 1.0)
-    refine_prior = (REFINE_SECONDS_PER_VERTEX_STEP * refining * len(frames)
-                    * config.n_patches * config.mesh_resolution**2)
+    refine_prior = refine_seconds_prior(config, len(frames))
 
     steps = config.iterations  # of one attempt (already effective)
     # Attempt k (a restart after a poor quality report) is reported after the
@@ -350,7 +355,7 @@ def run_reconstruction(
         span, total = 1.0 - offset, total_steps(config, len(frames)) + k * steps
 
         def on_log(iteration: int, losses: dict[str, float], elapsed: float, k: int = k) -> None:
-            left = attempts.clock.eta()  # ticked by the attempt (solver.eta)
+            left = attempts.clock.eta() if attempts.clock else None  # ticked by the attempt
             eta = None if left is None else left + refine_prior
             report_progress("optimising", k * steps + iteration,
                             train_share * iteration / steps, losses, eta)
