@@ -1,8 +1,11 @@
 """Job operations of the API: create, cancel, restart, delete, requeue.
 
 The database row is the record of truth; the store holds the files; the queue
-carries only job ids. A job is created only after its input was validated and
-written, so a rejected upload leaves no row and no file.
+carries only job ids. A job is created only after its input was validated, so
+a rejected upload leaves no row and no file. Creating one first claims its id
+with the row's insert (the database's primary key decides between two
+submissions of one client id), then writes its files and enqueues it: a request
+only ever removes a row and files it created itself.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 from sqlalchemy import select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.db import TERMINAL, Database, Frame, Job, JobStatus
@@ -22,6 +26,10 @@ from solver.config import SolverConfig, total_steps
 
 class JobConflict(Exception):
     """The operation does not fit the job's state (HTTP 409)."""
+
+
+class JobIdTaken(Exception):
+    """Another submission created a job with this id first (a concurrent retry)."""
 
 
 def new_job_id(requested: str | None) -> str:
@@ -39,30 +47,37 @@ def create_job(
     frames: list[np.ndarray], config: dict, name: str, source: str,
     ground_truth: dict[str, np.ndarray] | None = None,
 ) -> Job:
-    """Store the input, insert the job and its frames, enqueue it; returns the row.
+    """Insert the job and its frames, store the input, enqueue it; returns the row.
 
     frames: T float32 arrays (N_k, 3), already validated. ground_truth: optional
-    {"vertices": (T, V, 3), "faces": (F, 3)}. On any failure nothing is left.
+    {"vertices": (T, V, 3), "faces": (F, 3)}. JobIdTaken when a row with job_id
+    exists (nothing of it is touched). On any other failure nothing is left.
     """
+    job = Job(
+        id=job_id, owner=owner, name=name, status=JobStatus.queued,
+        method=config["method"], preset=config["preset"], config=config, source=source,
+        n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
+        has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
+        total_iterations=total_steps(SolverConfig.from_dict(config), len(frames)),
+        losses={},
+    )
+    job.frames = [
+        Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],
+              bbox_max=[float(v) for v in f.max(axis=0)])
+        for k, f in enumerate(frames)
+    ]
+    try:
+        with db.session() as s:
+            s.add(job)
+    except IntegrityError as exc:
+        with db.session() as s:
+            if s.get(Job, job_id) is None:  # not a duplicate id: some other constraint
+                raise
+        raise JobIdTaken(job_id) from exc
     try:
         store.save_frames(job_id, frames)
         if ground_truth is not None:
             store.write_npz(job_id, "input/ground_truth.npz", **ground_truth)
-        job = Job(
-            id=job_id, owner=owner, name=name, status=JobStatus.queued,
-            method=config["method"], preset=config["preset"], config=config, source=source,
-            n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
-            has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
-            total_iterations=total_steps(SolverConfig.from_dict(config), len(frames)),
-            losses={},
-        )
-        job.frames = [
-            Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],
-                  bbox_max=[float(v) for v in f.max(axis=0)])
-            for k, f in enumerate(frames)
-        ]
-        with db.session() as s:
-            s.add(job)
         queue.enqueue(job_id)
     except BaseException:
         with db.session() as s:

@@ -173,9 +173,19 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
             422, f"parameter 'iterations_per_frame': {len(frames)} frames x "
                  f"{config.iterations_per_frame} = {steps} iterations, above this server's "
                  f"limit of {state.settings.max_iterations}; lower it or set 'iterations'")
-    job = ops.create_job(state.db, state.store, state.queue, job_id=job_id, owner=user,
-                         frames=frames, config=config.to_dict(), name=name, source=source,
-                         ground_truth=gt)
+    for _ in range(2):  # once more if the row that took the id is gone again
+        try:
+            job = ops.create_job(state.db, state.store, state.queue, job_id=job_id,
+                                 owner=user, frames=frames, config=config.to_dict(),
+                                 name=name, source=source, ground_truth=gt)
+            break
+        except ops.JobIdTaken:  # a concurrent retry of this submission won the id
+            existing = _existing(state, job_id, user)
+            if existing is not None:
+                return Response(existing.model_dump_json(), status_code=200,
+                                media_type="application/json")
+    else:
+        raise HTTPException(409, f"job id {job_id} is being created and removed; retry")
     body = summary(job).model_dump_json()
     return Response(body, status_code=201, media_type="application/json",
                     headers={"Location": f"{PREFIX}/jobs/{job_id}"})

@@ -22,6 +22,7 @@ Presets:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -103,6 +104,7 @@ class SolverConfig:
     nricp_source_points: int = 2000  # points of the source frame deformed by nrICP
     nricp_neighbours: int = 8  # k of the source's k-nearest-neighbour graph
     alpha_cycle: float = 1.0  # cc: weight of the cycle-consistency loss
+    cc_window: int = 0  # cc: triplets within this many frames, far pairs chained (0: any)
     # Input and output.
     max_input_points: int = 10000  # points kept per frame (subsampled above)
     eval_points: int = 3125  # scoring sample, EVALUATION.md
@@ -349,6 +351,8 @@ _HELP: dict[str, str] = {
     "nricp_source_points": "nricp: points of the source frame that are deformed",
     "nricp_neighbours": "nricp: k of the source's nearest-neighbour graph (stiffness edges)",
     "alpha_cycle": "cc: weight of the cycle-consistency loss over triplets",
+    "cc_window": "cc: draw triplets within this many frames and deform far pairs through the "
+                 "frames between, this many a step (0: any triplet, one step)",
     "max_input_points": "points kept per frame; larger frames are subsampled",
     "eval_points": "points of the scoring sample per frame",
     "mesh_resolution": "grid resolution R per patch of the output surface",
@@ -358,12 +362,30 @@ _HELP: dict[str, str] = {
 }
 
 
+MAX_LIST_LENGTH = 8  # layers of a width list, entries of lr_drops
+MAX_DECODER_PARAMETERS = 64_000_000  # the atlas decoder's weights, all patches
+MAX_GRID_VERTICES = 262_144  # n_patches x mesh_resolution^2: one frame's surface grid
+MAX_LOG_ROWS = 20_000  # iterations / log_every: loss rows a job keeps and answers
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"{value} is not a finite number")
+    return value
+
+
+def decoder_parameters(config: SolverConfig) -> int:
+    """Weights of the atlas decoder, all patches: (2 + code) -> widths -> 3 each."""
+    sizes = [2 + config.code_size, *config.decoder_widths, 3]
+    return config.n_patches * sum((a + 1) * b for a, b in itertools.pairwise(sizes))
+
+
 def _coerce(name: str, value: Any) -> Any:
     """Convert value to the type of field `name`; ValueError naming the key."""
     default = _FIELDS[name].default
     try:
         if name == "target_area":
-            return None if value is None else float(value)
+            return None if value is None else _finite(float(value))
         if isinstance(default, bool):
             if isinstance(value, str):
                 if value.lower() in ("1", "true", "yes", "on"):
@@ -381,16 +403,19 @@ def _coerce(name: str, value: Any) -> Any:
         if isinstance(default, float):
             if isinstance(value, bool):
                 raise ValueError(value)
-            return float(value)
+            return _finite(float(value))
         if isinstance(default, str):
             return str(value)
         if isinstance(default, tuple):
             if isinstance(value, str):
                 value = [v for v in value.replace(",", " ").split() if v]
             kind = type(default[0]) if default else float
-            return tuple(kind(v) for v in value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"parameter {name!r}: cannot use {value!r}") from exc
+            if len(value) > MAX_LIST_LENGTH:
+                raise ValueError(f"more than {MAX_LIST_LENGTH} entries")
+            items = tuple(kind(v) for v in value)
+            return tuple(_finite(v) for v in items) if kind is float else items
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"parameter {name!r}: cannot use {value!r} ({exc})") from exc
     return value
 
 
@@ -411,11 +436,14 @@ def _check(config: SolverConfig) -> None:
     need(len(config.encoder_widths) >= 1, "encoder_widths", "a non-empty list")
     need(len(config.decoder_widths) >= 1, "decoder_widths", "a non-empty list")
     for name in ("encoder_widths", "decoder_widths"):
-        need(all(1 <= w <= 8192 for w in getattr(config, name)), name, "widths in 1..8192")
-    need(config.frame_offset_lr_scale > 0, "frame_offset_lr_scale", "> 0")
-    need(config.code_gain >= 0, "code_gain", ">= 0")
-    need(config.output_gain >= 0, "output_gain", ">= 0")
-    need(config.uv_gain > 0, "uv_gain", "> 0")
+        need(all(1 <= w <= 4096 for w in getattr(config, name)), name, "widths in 1..4096")
+    need(decoder_parameters(config) <= MAX_DECODER_PARAMETERS, "decoder_widths",
+         f"small enough for at most {MAX_DECODER_PARAMETERS:,} decoder weights over all "
+         f"patches (these give {decoder_parameters(config):,})")
+    need(0 < config.frame_offset_lr_scale <= 1e3, "frame_offset_lr_scale", "in (0, 1000]")
+    need(0 <= config.code_gain <= 1e3, "code_gain", "in [0, 1000]")
+    need(0 <= config.output_gain <= 1e3, "output_gain", "in [0, 1000]")
+    need(0 < config.uv_gain <= 1e3, "uv_gain", "in (0, 1000]")
     need(1 <= config.iterations <= 10_000_000, "iterations", "between 1 and 10,000,000")
     need(0 <= config.iterations_per_frame <= 100_000, "iterations_per_frame",
          "between 0 and 100,000")
@@ -432,21 +460,23 @@ def _check(config: SolverConfig) -> None:
          or max(config.n_patches, config.metric_points) <= config.late_atlas_points <= 100_000,
          "late_atlas_points", "0 (off) or between n_patches (and metric_points) and 100,000")
     need(0 <= config.late_from <= 1, "late_from", "a fraction in [0, 1]")
-    need(config.jump_factor > 0, "jump_factor", "> 0")
-    for name in ("alpha_mc", "alpha_rigid", "alpha_dsr", "alpha_jump"):
-        need(getattr(config, name) >= 0, name, ">= 0")
+    need(0 < config.jump_factor <= 1e3, "jump_factor", "in (0, 1000]")
+    for name in ("alpha_mc", "alpha_rigid", "alpha_dsr", "alpha_jump", "alpha_cycle"):
+        need(0 <= getattr(config, name) <= 1e6, name, "in [0, 1,000,000]")
     need(1 <= config.rigid_copies <= 64, "rigid_copies", "between 1 and 64")
-    need(config.rigid_max_translation >= 0, "rigid_max_translation", ">= 0")
-    need(config.delta >= 1, "delta", ">= 1")
+    need(0 <= config.rigid_max_translation <= 10, "rigid_max_translation", "in [0, 10]")
+    need(1 <= config.delta <= 1000, "delta", "between 1 and 1000")
     need(
         0 <= config.progressive_start <= config.progressive_end <= 1,
         "progressive_start",
         "<= progressive_end, both in [0, 1]",
     )
-    need(config.progressive_initial_frames >= 2, "progressive_initial_frames", ">= 2")
+    need(2 <= config.progressive_initial_frames <= 100_000, "progressive_initial_frames",
+         "between 2 and 100,000")
     need(0 <= config.progressive_frame_steps <= 1_000_000, "progressive_frame_steps",
          "between 0 and 1,000,000")
-    need(config.target_area is None or config.target_area > 0, "target_area", "> 0")
+    need(config.target_area is None or 0 < config.target_area <= 1e6, "target_area",
+         "in (0, 1,000,000]")
     need(0 <= config.refine_iterations <= 100_000, "refine_iterations", "between 0 and 100,000")
     for name in ("refine_alpha_metric", "refine_alpha_smooth"):
         need(math.isfinite(getattr(config, name)) and 0 <= getattr(config, name) <= 1e3, name,
@@ -457,17 +487,27 @@ def _check(config: SolverConfig) -> None:
     need(math.isfinite(config.quality_strain_poor)
          and config.quality_strain_check <= config.quality_strain_poor <= 10,
          "quality_strain_poor", "a finite number in [quality_strain_check, 10]")
-    need(config.reference_frame >= -1, "reference_frame", ">= -1 (-1: the middle frame)")
+    need(-1 <= config.reference_frame <= 100_000, "reference_frame",
+         "between -1 (the middle frame) and 100,000")
     need(config.nricp_strategy in NRICP_STRATEGIES, "nricp_strategy", f"one of {NRICP_STRATEGIES}")
     need(10 <= config.nricp_source_points <= 100_000, "nricp_source_points", "in 10..100,000")
     need(3 <= config.nricp_neighbours <= 64, "nricp_neighbours", "between 3 and 64")
-    need(config.alpha_cycle >= 0, "alpha_cycle", ">= 0")
-    need(config.max_input_points >= 100, "max_input_points", ">= 100")
-    need(config.eval_points >= config.n_patches, "eval_points", "at least n_patches")
+    need(0 <= config.cc_window <= 100_000, "cc_window", "between 0 (any triplet) and 100,000")
+    need(100 <= config.max_input_points <= 1_000_000, "max_input_points",
+         "between 100 and 1,000,000")
+    need(config.n_patches <= config.eval_points <= 100_000, "eval_points",
+         "between n_patches and 100,000")
     need(2 <= config.mesh_resolution <= 256, "mesh_resolution", "between 2 and 256")
+    need(config.n_patches * config.mesh_resolution**2 <= MAX_GRID_VERTICES, "mesh_resolution",
+         f"at most {math.isqrt(MAX_GRID_VERTICES // config.n_patches)} with "
+         f"{config.n_patches} patches (n_patches x mesh_resolution^2 <= {MAX_GRID_VERTICES:,})")
     need(0 <= config.collapse_ratio < 1, "collapse_ratio", "in [0, 1)")
-    need(config.checkpoint_every_s > 0, "checkpoint_every_s", "> 0")
-    need(config.log_every >= 1, "log_every", ">= 1")
+    need(0 < config.checkpoint_every_s <= 86_400, "checkpoint_every_s", "in (0, 86,400] s")
+    fewest = -(-config.iterations // MAX_LOG_ROWS)
+    need(1 <= config.log_every <= 1_000_000 and config.iterations // config.log_every
+         <= MAX_LOG_ROWS, "log_every",
+         f"between {fewest} (iterations / {MAX_LOG_ROWS:,}: at most {MAX_LOG_ROWS:,} loss rows) "
+         f"and 1,000,000")
 
 
 def make_config(method: str = "our", preset: str = "fast", **overrides: Any) -> SolverConfig:

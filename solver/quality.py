@@ -253,3 +253,60 @@ def vertex_strain(strain: np.ndarray, measured: np.ndarray, patch: np.ndarray, u
             _, near = cKDTree(uv[rows]).query(grid_uv)
             out[:, p] = strain[:, rows[near]]
     return out.reshape(strain.shape[0], len(patch_ok), resolution, resolution)
+
+
+LEARNED_MOTION_RATIO = 0.8  # tracks this close to still points' fit learned no motion
+
+
+def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> dict:
+    """How well tracked points fit the frames, against points that never move.
+
+    A point-tracking method (nricp, cc) claims that tracks[t, m] is where point
+    m of the reference frame is in frame t. Wherever the object moved, points
+    left where they were in the reference frame lie off frame t's cloud; tracks
+    that followed the motion lie on it. If the tracks fit no better than the
+    still points, the method returned (nearly) the identity: it learned nothing.
+
+    Args:
+        tracks: (T, M, 3) in the clouds' coordinates; tracks[reference] the
+            reference frame's own points.
+        clouds: T input clouds (N_k, 3).
+    Returns:
+        {"fit", "still_fit"}: the mean over frames other than the reference of
+        the points' mean distance to the frame's cloud (protocol units, as in
+        `assess`), for the tracks and for the still points; "ratio" = fit /
+        still_fit (None where nothing moved); "learned": ratio < LEARNED_MOTION_RATIO
+        (True where nothing moved).
+    """
+    tracks = np.asarray(tracks, dtype=np.float64)
+    if tracks.ndim != 3 or tracks.shape[0] != len(clouds) or tracks.shape[2] != 3:
+        raise ValueError(f"tracks must be (T={len(clouds)}, M, 3), got {tracks.shape}")
+    first = np.asarray(clouds[0], dtype=np.float64)
+    unit = float((first.max(axis=0) - first.min(axis=0)).max())
+    still = tracks[reference]
+    fit, still_fit = [], []
+    for t, cloud in enumerate(clouds):
+        if t == reference:
+            continue
+        tree = cKDTree(np.asarray(cloud, dtype=np.float64))
+        fit.append(float(tree.query(tracks[t])[0].mean()) / unit)
+        still_fit.append(float(tree.query(still)[0].mean()) / unit)
+    mean_fit = float(np.mean(fit)) if fit else 0.0
+    mean_still = float(np.mean(still_fit)) if still_fit else 0.0
+    ratio = mean_fit / mean_still if mean_still > 0 else None
+    return {"fit": round(mean_fit, 6), "still_fit": round(mean_still, 6),
+            "ratio": None if ratio is None else round(ratio, 4),
+            "learned": ratio is None or ratio < LEARNED_MOTION_RATIO}
+
+
+def judge_motion(report: QualityReport, motion: dict) -> None:
+    """Make a report poor, with the reason, where motion_fit says nothing was learned."""
+    if motion["learned"]:
+        return
+    reason = (f"the tracked points fit the frames no better than points that do not move "
+              f"(mean distance {motion['fit']:.4f} against {motion['still_fit']:.4f}): the "
+              f"method learned no motion, and its correspondences are those of the identity")
+    if report.verdict == "good":
+        report.reasons.clear()  # the 'moves with its neighbours' sentence no longer holds
+    report.reasons.insert(0, reason)
+    report.verdict = "poor"

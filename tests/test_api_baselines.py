@@ -88,3 +88,23 @@ def test_nricp_job_end_to_end(server, tmp_path) -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "CD -" in out.stdout and "sL2" in out.stdout, out.stdout
+
+
+def test_a_baseline_that_learns_nothing_says_so(server, tmp_path) -> None:
+    """One CC step leaves every point where it was: the job succeeds, but its
+    quality verdict is poor and its first reason says that no motion was learned
+    (solver.quality.motion_fit); the nricp job of the same sequence learns it."""
+    points, _, _ = sample_upload(tmp_path, "walker", n_frames=3, n_points=250)
+    with Client(server.url, TOKENS["alice"], retries=2) as alice:
+        still = alice.submit(points, method="cc", name="cc, one step",
+                             params={"iterations": 1, "points_per_frame": 50, "code_size": 8,
+                                     "encoder_widths": [8, 16], "decoder_widths": [16],
+                                     "eval_points": 200})
+        moving = alice.submit(points, method="nricp", params=NRICP)
+        still = alice.wait(still["id"], timeout=120)
+        moving = alice.wait(moving["id"], timeout=120)
+    assert still["status"] == "succeeded", still["error"]
+    assert still["quality"]["verdict"] == "poor", still["quality"]
+    assert "learned no motion" in still["quality"]["reasons"][0]
+    assert moving["status"] == "succeeded", moving["error"]
+    assert not any("learned no motion" in r for r in moving["quality"]["reasons"])

@@ -64,3 +64,26 @@ def test_no_request_gets_a_server_error(server) -> None:
     r = httpx.get(f"{server.url}/api/v1/jobs/00000000-0000-0000-0000-000000000000/events",
                   headers=headers)
     assert r.status_code == 404
+
+
+@pytest.mark.parametrize(("params", "named"), [
+    ('{"alpha_mc": Infinity}', "alpha_mc"),
+    ('{"learning_rate": NaN}', "learning_rate"),
+    ('{"iterations": 1e400}', "iterations"),
+    ('{"eval_points": 1000000000}', "eval_points"),
+    ('{"decoder_widths": [4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096]}', "decoder_widths"),
+    ('{"decoder_widths": [8, 8, 8, 8, 8, 8, 8, 8, 8]}', "decoder_widths"),
+    ('{"mesh_resolution": 256}', "mesh_resolution"),
+    ('{"iterations": 100000, "log_every": 1}', "log_every"),
+])
+def test_out_of_range_parameters_get_a_422_naming_them(server, params, named) -> None:
+    """Python's json reads Infinity, NaN and 1e400 (inf): none may reach the solver."""
+    import numpy as np
+
+    buf = __import__("io").BytesIO()
+    np.savez(buf, points=np.random.default_rng(0).normal(size=(3, 200, 3)).astype(np.float32))
+    r = httpx.post(f"{server.url}/api/v1/jobs", files={"files": ("seq.npz", buf.getvalue())},
+                   data={"params": params},
+                   headers={"Authorization": f"Bearer {TOKENS['alice']}"}, timeout=30)
+    assert r.status_code == 422, (params, r.status_code, r.text)
+    assert f"'{named}'" in r.json()["detail"], r.json()

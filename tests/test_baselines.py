@@ -10,10 +10,11 @@ import torch
 from scipy.spatial import cKDTree
 
 from solver.api import Cancelled, run_reconstruction
-from solver.baselines.cc import CCTrainer, DeformationNet, cc_losses, random_triplets
+from solver.baselines.cc import CCTrainer, DeformationNet, cc_losses, chain, random_triplets
 from solver.baselines.nricp import KnnGraph, NricpMatcher, NricpParams, register, rigid_icp
 from solver.config import make_config
 from solver.evaluation import evaluate_matches, normalise_vertices
+from solver.quality import QualityReport, judge_motion, motion_fit
 from solver.samples import make_sample
 
 
@@ -93,6 +94,19 @@ def test_random_triplets_are_distinct():
     assert t.shape == (50, 3) and all(len(set(r)) == 3 for r in t.tolist())
     two = random_triplets(2, 10, np.random.default_rng(0))
     assert (two[:, 0] != two[:, 1]).all() and (two[:, 0] == two[:, 2]).all()
+    near = random_triplets(30, 400, np.random.default_rng(0), window=2)
+    assert all(len(set(r)) == 3 for r in near.tolist())
+    assert (near.max(axis=1) - near.min(axis=1) <= 2).all()
+    assert near.min() == 0 and near.max() == 29  # every frame is reached
+    ones = random_triplets(30, 50, np.random.default_rng(0), window=1)
+    assert (np.abs(ones[:, 0] - ones[:, 1]) == 1).all() and (ones[:, 0] == ones[:, 2]).all()
+
+
+def test_chain_steps_through_the_frames_between():
+    assert chain(0, 7, 0) == [0, 7]
+    assert chain(0, 7, 2) == [0, 2, 4, 6, 7]
+    assert chain(7, 0, 3) == [7, 4, 1, 0]
+    assert chain(3, 4, 2) == [3, 4]
 
 
 def test_deformation_net_starts_as_identity_and_losses_vanish_on_identical_frames():
@@ -102,26 +116,53 @@ def test_deformation_net_starts_as_identity_and_losses_vanish_on_identical_frame
     codes = torch.zeros(2, 16)
     assert torch.equal(net(x[:, 0], codes, codes), x[:, 0])
     same = x[:, :1].expand(-1, 3, -1, -1).contiguous()
-    losses = cc_losses(net, same, 1.0)
+    frames = torch.tensor([[0, 1, 2], [1, 2, 0]])
+    losses = cc_losses(net, same, frames, 1.0)
     assert float(losses["total"].detach()) == pytest.approx(0.0, abs=1e-6)  # float32 Chamfer
-    assert float(cc_losses(net, x, 1.0)["chamfer"].detach()) > 1e-3
+    assert float(cc_losses(net, x, frames, 1.0)["chamfer"].detach()) > 1e-3
 
 
 def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
     return float((cKDTree(q).query(p)[0] ** 2).mean() + (cKDTree(p).query(q)[0] ** 2).mean())
 
 
-def test_cc_training_deforms_frames_towards_each_other(walker):
-    _, clouds = walker
-    config = make_config("cc", iterations=150, points_per_frame=200, code_size=32,
-                         encoder_widths=(32, 64), decoder_widths=(64, 64), log_every=10,
-                         learning_rate=1e-3)
+def test_cc_training_learns_the_known_deformations(walker):
+    """The walker's frames are known deformations of each other: CC's matches
+    must follow them far better than points that stay where they are."""
+    gt, clouds = walker
+    config = make_config("cc", iterations=300, points_per_frame=300, code_size=32,
+                         encoder_widths=(32, 64), decoder_widths=(64, 64), log_every=10)
     trainer = CCTrainer(clouds, config, torch.device("cpu"))
     trainer.run()
-    assert trainer.iteration == 150 and len(trainer.history) == 15
+    assert trainer.iteration == 300 and len(trainer.history) == 30
     moved = trainer.match(0, 3, clouds[0])
     assert moved.shape == clouds[0].shape and np.isfinite(moved).all()
     assert _chamfer(moved, clouds[3]) < 0.85 * _chamfer(clouds[0], clouds[3])
+    learned = evaluate_matches(trainer.match, gt, n_pairs=12, seed=0)
+    still = evaluate_matches(lambda a, b, points: points, gt, n_pairs=12, seed=0)
+    assert learned.sL2 < 0.6 * still.sL2, (learned.sL2, still.sL2)  # 28.6 vs 88.6 here
+    # chained through the frames between (cc_window) it still follows them
+    chained = CCTrainer(clouds, make_config("cc", cc_window=1, iterations=300,
+                                            points_per_frame=300, code_size=32,
+                                            encoder_widths=(32, 64), decoder_widths=(64, 64)),
+                        torch.device("cpu"))
+    chained.run()
+    assert evaluate_matches(chained.match, gt, n_pairs=12, seed=0).sL2 < 0.6 * still.sL2
+
+
+def test_motion_fit_tells_tracks_that_follow_from_points_that_stay(walker):
+    gt, _ = walker
+    frames = [g.astype(np.float64) for g in gt]
+    followed = motion_fit(gt, 2, frames)
+    assert followed["learned"] and followed["fit"] == pytest.approx(0.0, abs=1e-9)
+    still = motion_fit(np.repeat(gt[2:3], len(gt), axis=0), 2, frames)
+    assert not still["learned"] and still["ratio"] == pytest.approx(1.0)
+    report = QualityReport("good", ["fine"], 0.0, [], [], [], {})
+    judge_motion(report, still)
+    assert report.verdict == "poor" and report.reasons[0].startswith("the tracked points fit")
+    assert "learned no motion" in report.reasons[0] and "fine" not in report.reasons
+    with pytest.raises(ValueError, match="tracks must be"):
+        motion_fit(gt[:2], 0, frames)
 
 
 @pytest.mark.parametrize("method", ["nricp", "cc"])
@@ -150,6 +191,10 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
         assert c["track"].max() < 150 and len(c["distance"]) == len(c["track"])
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["reference_frame"] == 2 and saved["config"]["method"] == method
+    motion = saved["quality"]["motion"]
+    assert set(motion) == {"fit", "still_fit", "ratio", "learned"}
+    if method == "nricp":  # it follows the walker's motion; 20 steps of cc need not
+        assert motion["learned"], motion  # ratio 0.65 here; identity-like runs give ~1
 
 
 def test_run_baseline_cancels_and_checks_the_reference(tmp_path, walker):

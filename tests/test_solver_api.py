@@ -324,3 +324,32 @@ def test_window_end_is_resolved_and_recorded(sample, tmp_path) -> None:
     report = run_reconstruction(sample.frames, config, tmp_path)
     assert report["config"]["progressive_end"] == 0.55  # 0.05 + 4 frames x 5 / 40
     assert any("one more frame every 5 steps" in note for note in report["notes"])
+
+
+@pytest.mark.parametrize(("overrides", "named"), [
+    ({"alpha_mc": float("inf")}, "alpha_mc"),
+    ({"alpha_cycle": float("nan")}, "alpha_cycle"),
+    ({"lr_drops": (0.5, float("nan"))}, "lr_drops"),
+    ({"target_area": float("inf")}, "target_area"),
+    ({"iterations": float("inf")}, "iterations"),
+    ({"alpha_rigid": 1e7}, "alpha_rigid"),
+    ({"eval_points": 10**9}, "eval_points"),
+    ({"max_input_points": 10**8}, "max_input_points"),
+    ({"decoder_widths": (4096,) * 8}, "decoder_widths"),
+    ({"encoder_widths": (8,) * 9}, "encoder_widths"),
+    ({"mesh_resolution": 256}, "mesh_resolution"),  # 10 patches: 655,360 vertices
+    ({"iterations": 1_000_000, "log_every": 25}, "log_every"),
+    ({"checkpoint_every_s": 1e9}, "checkpoint_every_s"),
+])
+def test_every_parameter_is_finite_and_bounded(overrides, named) -> None:
+    with pytest.raises(ValueError, match=f"'{named}'"):
+        make_config("our", **overrides)
+
+
+def test_the_presets_sit_inside_the_bounds() -> None:
+    from solver.config import METHODS, PRESETS
+
+    for method in METHODS:
+        for preset in PRESETS:
+            make_config(method, preset)
+    make_config("our", iterations=1_000_000, log_every=50)  # 20,000 rows: the limit

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from itertools import pairwise
 
 import numpy as np
 import torch
@@ -27,16 +28,27 @@ from torch import nn
 from solver.config import SolverConfig
 from solver.losses import chamfer
 from solver.model import PointNetEncoder
+from solver.nearest import FrameNeighbours
 from solver.optimize import Cancelled
+
+# The per-frame code offsets start apart (normal, this standard deviation), so
+# the decoder can tell the frames of one sequence apart from the first step:
+# PointNet's codes of one sequence's frames differ by about 2e-4 (walking_cat).
+OFFSET_STD = 0.1
 
 
 class DeformationNet(nn.Module):
-    """forward(points (B, N, 3), source (B, C), target (B, C)) -> (B, N, 3)."""
+    """forward(points (B, N, 3), source (B, C), target (B, C)) -> (B, N, 3).
+
+    `frame_codes(clouds (B, N, 3), frames (B,))` gives the codes: PointNet's, plus
+    a learned offset per frame when n_frames > 0 (see CCTrainer).
+    """
 
     def __init__(self, code_size: int, encoder_widths: tuple[int, ...],
-                 decoder_widths: tuple[int, ...]) -> None:
+                 decoder_widths: tuple[int, ...], n_frames: int = 0) -> None:
         super().__init__()
         self.encoder = PointNetEncoder(encoder_widths, code_size)
+        self.frame_offsets = nn.Parameter(torch.randn(n_frames, code_size) * OFFSET_STD)
         layers: list[nn.Module] = []
         last = 3 + 2 * code_size
         for width in decoder_widths:
@@ -47,6 +59,13 @@ class DeformationNet(nn.Module):
         nn.init.zeros_(out.bias)
         self.decoder = nn.Sequential(*layers, out)
 
+    def frame_codes(self, clouds: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+        """(B, C) codes of clouds (B, N, 3), which are the frames (B,) int64."""
+        codes = self.encoder(clouds)
+        if self.frame_offsets.shape[0]:
+            codes = codes + self.frame_offsets[frames]
+        return codes
+
     def forward(self, points: torch.Tensor, source: torch.Tensor,
                 target: torch.Tensor) -> torch.Tensor:
         n = points.shape[1]
@@ -54,27 +73,55 @@ class DeformationNet(nn.Module):
         return points + self.decoder(torch.cat([points, codes], dim=2))
 
 
-def random_triplets(n_frames: int, count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, 3) triplets of distinct frames (pairs (a, b, a) when only 2 frames)."""
+def random_triplets(n_frames: int, count: int, rng: np.random.Generator,
+                    window: int = 0) -> np.ndarray:
+    """(count, 3) triplets of distinct frames, all within `window` frames of each
+    other (0: any frames); pairs (a, b, a) where fewer than 3 frames are in reach."""
     if n_frames < 2:
         raise ValueError("cc needs at least 2 frames")
-    if n_frames == 2:
-        a = rng.integers(0, 2, size=count)
-        return np.stack([a, 1 - a, a], axis=1)
-    return np.stack([rng.choice(n_frames, 3, replace=False) for _ in range(count)])
+    reach = n_frames - 1 if window <= 0 else min(window, n_frames - 1)
+    out = np.empty((count, 3), dtype=np.int64)
+    for row in range(count):
+        lo = int(rng.integers(0, n_frames - reach))  # a span of reach + 1 frames
+        span = np.arange(lo, lo + reach + 1)
+        if len(span) < 3:
+            a, b = rng.permutation(span)
+            out[row] = (a, b, a)
+        else:
+            out[row] = rng.choice(span, 3, replace=False)
+    return out
 
 
-def cc_losses(net: DeformationNet, x: torch.Tensor, alpha_cycle: float) -> dict[str, torch.Tensor]:
-    """Losses of a batch of triplets x (B, 3, N, 3) (frames A, B, C of each triplet)."""
+def chain(a: int, b: int, hop: int) -> list[int]:
+    """Frames from a to b (both included) in steps of at most hop frames (0: one step)."""
+    if hop <= 0 or abs(b - a) <= hop:
+        return [a, b]
+    step = hop if b > a else -hop
+    return [*range(a, b, step), b]
+
+
+def cc_losses(net: DeformationNet, x: torch.Tensor, frames: torch.Tensor,
+              alpha_cycle: float, neighbours: FrameNeighbours | None = None
+              ) -> dict[str, torch.Tensor]:
+    """Losses of a batch of triplets x (B, 3, N, 3): the points of frames (B, 3)
+    (frames A, B, C of each triplet). With `neighbours`, each leg's deformed
+    points look their nearest target points up in the target frame's whole cloud
+    (solver.nearest: no sampling noise floor), not in the drawn sample."""
     b, _, n, _ = x.shape
-    codes = net.encoder(x.reshape(b * 3, n, 3)).reshape(b, 3, -1)
+    codes = net.frame_codes(x.reshape(b * 3, n, 3), frames.reshape(-1)).reshape(b, 3, -1)
     xa, xb, xc = x[:, 0], x[:, 1], x[:, 2]
     ca, cb, cc_ = codes[:, 0], codes[:, 1], codes[:, 2]
     y_ab = net(xa, ca, cb)
     y_abc = net(y_ab, cb, cc_)
     y_abca = net(y_abc, cc_, ca)
     y_aba = net(y_ab, cb, ca)
-    cd = (chamfer(y_ab, xb)[0] + chamfer(y_abc, xc)[0] + chamfer(y_abca, xa)[0]).mean()
+
+    def leg(y: torch.Tensor, target: torch.Tensor, target_frames: torch.Tensor) -> torch.Tensor:
+        dense = None if neighbours is None else neighbours.nearest(y, target_frames.cpu().numpy())
+        return chamfer(y, target, dense)[0]
+
+    cd = (leg(y_ab, xb, frames[:, 1]) + leg(y_abc, xc, frames[:, 2])
+          + leg(y_abca, xa, frames[:, 0])).mean()
     cycle = ((y_abca - xa).pow(2).sum(-1).mean() + (y_aba - xa).pow(2).sum(-1).mean())
     return {"total": cd + alpha_cycle * cycle, "chamfer": cd, "cycle": cycle}
 
@@ -89,9 +136,10 @@ class CCTrainer:
         self.frames = [torch.as_tensor(f, dtype=torch.float32, device=device) for f in frames]
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
-        self.net = DeformationNet(config.code_size, config.encoder_widths,
-                                  config.decoder_widths).to(device)
+        self.net = DeformationNet(config.code_size, config.encoder_widths, config.decoder_widths,
+                                  n_frames=len(frames) if config.frame_offsets else 0).to(device)
         self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.neighbours = FrameNeighbours(self.frames) if config.dense_nearest else None
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self._codes: torch.Tensor | None = None
@@ -109,9 +157,11 @@ class CCTrainer:
         """One Adam step on config.pairs_per_step random triplets."""
         for group in self.optimiser.param_groups:
             group["lr"] = self.learning_rate(self.iteration)
-        triplets = random_triplets(len(self.frames), self.config.pairs_per_step, self.rng)
+        triplets = random_triplets(len(self.frames), self.config.pairs_per_step, self.rng,
+                                   self.config.cc_window)
         x = torch.stack([torch.stack([self._draw(int(f)) for f in t]) for t in triplets])
-        losses = cc_losses(self.net, x, self.config.alpha_cycle)
+        ids = torch.as_tensor(triplets, dtype=torch.int64, device=self.device)
+        losses = cc_losses(self.net, x, ids, self.config.alpha_cycle, self.neighbours)
         self.optimiser.zero_grad(set_to_none=True)
         losses["total"].backward()
         self.optimiser.step()
@@ -144,18 +194,24 @@ class CCTrainer:
             n = min(self.config.points_per_frame * 4, min(len(f) for f in self.frames))
             sample = torch.stack([f[torch.as_tensor(rng.choice(len(f), n, replace=False),
                                                     device=self.device)] for f in self.frames])
-            self._codes = self.net.encoder(sample)
+            self._codes = self.net.frame_codes(
+                sample, torch.arange(len(self.frames), device=self.device))
         return self._codes
 
     @torch.no_grad()
     def deform(self, a: int, b: int, points: np.ndarray, chunk: int = 20_000) -> np.ndarray:
-        """points (Q, 3) of frame a deformed towards frame b: (Q, 3) float64."""
+        """points (Q, 3) of frame a deformed towards frame b: (Q, 3) float64.
+        With cc_window set, through the frames between, at most that many frames
+        a step (the pairs it was trained on)."""
         codes = self.codes()
         out = []
         pts = torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device)
+        frames = chain(a, b, self.config.cc_window)
         for lo in range(0, len(pts), chunk):
             part = pts[lo:lo + chunk].unsqueeze(0)
-            out.append(self.net(part, codes[a:a + 1], codes[b:b + 1])[0])
+            for s, t in pairwise(frames):
+                part = self.net(part, codes[s:s + 1], codes[t:t + 1])
+            out.append(part[0])
         return torch.cat(out).double().cpu().numpy()
 
     def match(self, a: int, b: int, points_a: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ from solver.api import Progress, _atomic_write, _save_npz, quality_settings
 from solver.baselines.nricp import NricpMatcher, NricpParams
 from solver.config import SolverConfig
 from solver.optimize import Cancelled, normalise_frames, resolve_device
-from solver.quality import assess
+from solver.quality import assess, judge_motion, motion_fit
 from solver.sequence import validate_frames
 
 BASELINES = ("nricp", "cc")
@@ -146,6 +146,8 @@ def run_baseline(
     # measures how far each one moves against its neighbours (solver.quality).
     quality, _, _ = assess(points, np.arange(points.shape[1]), frames, surface=list(points),
                            settings=quality_settings(config))
+    motion = motion_fit(points, ref, frames)
+    judge_motion(quality, motion)
     result = {
         "tcsr_version": solver.__version__,
         "method": config.method,
@@ -161,7 +163,7 @@ def run_baseline(
         "normalisation": {"centre": centre.tolist(), "scale": scale},
         "surface": False,
         "history": history,
-        "quality": {**quality.as_dict(), "attempts": [
+        "quality": {**quality.as_dict(), "motion": motion, "attempts": [
             {"attempt": 1, "seed": config.seed, "verdict": quality.verdict,
              "strain": quality.score}]},
         "notes": notes,
