@@ -20,7 +20,10 @@ from fastapi.staticfiles import StaticFiles
 
 import solver
 from service import jobs as ops
+from service.auth import AuthFirst
+from service.errors import RequestIds
 from service.limits import BodyLimit
+from service.origin import LoopbackGuard
 from service.routes import router
 from service.settings import Settings
 from service.state import ServiceState
@@ -49,7 +52,8 @@ class Reaper(threading.Thread):
         s = self.state.settings
         while not self.stop.wait(s.reaper_every_s):
             try:
-                ids = ops.requeue_stale(self.state.db, self.state.queue, s.stale_after_s)
+                ids = ops.requeue_stale(self.state.db, self.state.queue, s.stale_after_s,
+                                        s.max_crashes)
                 for job_id in ids:
                     log.warning("job %s: worker heartbeat stale, requeued", job_id)
             except Exception:
@@ -65,7 +69,7 @@ def create_app(settings: Settings, *, host: str | None = None,
     async def lifespan(app: FastAPI):
         state.db.migrate()
         if state.queue.in_process:
-            ids = ops.requeue_unfinished(state.db, state.queue)
+            ids = ops.requeue_unfinished(state.db, state.queue, settings.max_crashes)
             if ids:
                 log.warning("requeued %d unfinished job(s) from the last run", len(ids))
         worker = None
@@ -105,6 +109,10 @@ def create_app(settings: Settings, *, host: str | None = None,
 
     app.include_router(router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes + 1024 * 1024)
+    app.add_middleware(AuthFirst, auth=state.auth)  # before BodyLimit reads a byte
+    if not state.auth.enabled:  # loopback without tokens: this machine's pages only
+        app.add_middleware(LoopbackGuard, hosts=settings.loopback_hosts)
+    app.add_middleware(RequestIds)  # outermost of ours: every answer carries the id
     web = settings.web_dir or (WEB / "dist" if (WEB / "dist").is_dir() else WEB)
     if web.is_dir():
         app.mount("/", StaticFiles(directory=web, html=True), name="web")

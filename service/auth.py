@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 import secrets
 
+from anyio import to_thread
 from fastapi import HTTPException, Request
 from sqlalchemy import select
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.db import ApiToken, Database
 
@@ -51,18 +54,60 @@ class Authenticator:
             row = s.scalar(select(ApiToken).where(ApiToken.token_sha256 == hash_token(token)))
             return row.user if row else None
 
+    def refusal(self, authorization: str, query_token: str) -> str | None:
+        """Why a request with these credentials is refused (None: it is not)."""
+        return self._resolve(authorization, query_token)[1]
+
+    def _resolve(self, authorization: str, query_token: str) -> tuple[str | None, str | None]:
+        scheme, _, token = authorization.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            token = query_token
+        token = token.strip()
+        if not token:
+            return None, "missing API token (Authorization: Bearer TOKEN)"
+        user = self.user_for(token)
+        return (user, None) if user is not None else (None, "unknown API token")
+
     def __call__(self, request: Request) -> str:
         if not self.enabled:
             return LOCAL_USER
-        header = request.headers.get("authorization", "")
-        scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
-            token = request.query_params.get("token", "")
-        token = token.strip()
-        if not token:
-            raise HTTPException(401, "missing API token (Authorization: Bearer TOKEN)",
-                                headers={"WWW-Authenticate": "Bearer"})
-        user = self.user_for(token)
+        user, reason = self._resolve(request.headers.get("authorization", ""),
+                                     request.query_params.get("token", ""))
         if user is None:
-            raise HTTPException(401, "unknown API token", headers={"WWW-Authenticate": "Bearer"})
+            raise HTTPException(401, reason, headers={"WWW-Authenticate": "Bearer"})
         return user
+
+
+class AuthFirst:
+    """Refuse a request that sends a body without a valid token before reading
+    a byte of the body (ASGI middleware): a client without a token cannot make
+    the server spool or parse uploads. The routes' own dependency (Authenticator)
+    still names the user; this only answers 401 sooner."""
+
+    BODY_METHODS = frozenset({"POST", "PUT", "PATCH"})
+
+    def __init__(self, app: ASGIApp, auth: Authenticator, prefix: str = "/api/") -> None:
+        self.app = app
+        self.auth = auth
+        self.prefix = prefix
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (scope["type"] != "http" or not self.auth.enabled
+                or scope["method"] not in self.BODY_METHODS
+                or not scope["path"].startswith(self.prefix)):
+            await self.app(scope, receive, send)
+            return
+        headers = {k.lower(): v for k, v in scope.get("headers") or []}
+        authorization = headers.get(b"authorization", b"").decode("latin-1")
+        query = Request(scope).query_params.get("token", "")
+        reason = await to_thread.run_sync(self.auth.refusal, authorization, query)
+        if reason is None:
+            await self.app(scope, receive, send)
+            return
+        body = json.dumps({"detail": reason}).encode()
+        await send({"type": "http.response.start", "status": 401,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()),
+                                (b"www-authenticate", b"Bearer"),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})

@@ -99,7 +99,7 @@ def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
-    from service.settings import Settings, is_loopback
+    from service.settings import Settings, is_loopback, masked
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port,
                                    "data_dir": args.data_dir}.items() if v is not None}
@@ -124,8 +124,8 @@ def serve(args: argparse.Namespace) -> int:
     samples = _prepare_samples(settings.data_dir)
     base = f"http://{settings.host}:{settings.port}"
     print(f"tcsr serve: {base}/  (API {base}/api/v1, docs {base}/api/v1/docs)")
-    print(f"tcsr serve: database {settings.resolved_database_url()}, "
-          f"artifacts {settings.data_dir.resolve()}, broker {settings.broker_url}")
+    print(f"tcsr serve: database {masked(settings.resolved_database_url())}, "
+          f"artifacts {settings.data_dir.resolve()}, broker {masked(settings.broker_url)}")
     print("tcsr serve: " + ("one worker in this process" if embedded else
                             "no worker in this process (run `tcsr worker`)"))
     if auth:

@@ -14,7 +14,7 @@ import uuid
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
-from sqlalchemy import select, update
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -133,6 +133,7 @@ def restart(db: Database, store: ArtifactStore, queue: JobQueue, job_id: str) ->
         job.status = JobStatus.queued
         job.stage = "queued"
         job.cancel_requested = False
+        job.crashes = 0  # the user asked for another run: it gets every try again
         job.error = None
         job.finished_at = None
         job.worker = None
@@ -149,22 +150,44 @@ def delete(db: Database, store: ArtifactStore, job_id: str) -> None:
     store.delete_job(job_id)
 
 
-def requeue_unfinished(db: Database, queue: JobQueue) -> list[str]:
+def _crashed(job: Job, max_crashes: int) -> bool:
+    """Count a run of `job` that ended with its worker gone; True (and the job
+    failed, with the reason) once that has happened max_crashes times."""
+    job.crashes = (job.crashes or 0) + 1
+    job.worker = None
+    if job.crashes < max_crashes:
+        job.status, job.stage = JobStatus.queued, "requeued"
+        return False
+    job.status, job.stage, job.finished_at = JobStatus.failed, "failed", datetime.now(UTC)
+    job.eta_s = None
+    job.error = (f"its worker stopped while running it {job.crashes} times (killed, for "
+                 f"example for lack of memory, or crashed), so it is not run again; a "
+                 f"smaller sequence or smaller parameters may fit")
+    return True
+
+
+def requeue_unfinished(db: Database, queue: JobQueue, max_crashes: int) -> list[str]:
     """Queue every queued or running job again (embedded start: the in-memory broker
-    lost its messages). Returns the ids."""
+    lost its messages). A job still running then lost its worker with the last
+    process: that counts as a crash (see _crashed). Returns the ids queued."""
     with db.session() as s:
-        ids = list(s.scalars(select(Job.id).where(
-            Job.status.in_([JobStatus.queued, JobStatus.running]))))
-        if ids:
-            s.execute(update(Job).where(Job.id.in_(ids)).values(
-                status=JobStatus.queued, worker=None, stage="queued"))
+        jobs = list(s.scalars(select(Job).where(
+            Job.status.in_([JobStatus.queued, JobStatus.running])).with_for_update()))
+        ids = []
+        for job in jobs:
+            if job.status == JobStatus.running and _crashed(job, max_crashes):
+                continue
+            job.status, job.worker, job.stage = JobStatus.queued, None, "queued"
+            ids.append(job.id)
     for job_id in ids:
         queue.enqueue(job_id)
     return ids
 
 
-def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float) -> list[str]:
-    """Queue again the running jobs whose worker stopped beating (it died).
+def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
+                  max_crashes: int) -> list[str]:
+    """Queue again the running jobs whose worker stopped beating (it died), or
+    fail those whose workers died max_crashes times (poison jobs).
 
     The worker that picks one up resumes from the last checkpoint.
     """
@@ -172,11 +195,7 @@ def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float) -> list[s
     with db.session() as s:
         stale = list(s.scalars(select(Job).where(
             Job.status == JobStatus.running, Job.heartbeat_at < cutoff).with_for_update()))
-        for job in stale:
-            job.status = JobStatus.queued
-            job.stage = "requeued"
-            job.worker = None
-        ids = [j.id for j in stale]
+        ids = [job.id for job in stale if not _crashed(job, max_crashes)]
     for job_id in ids:
         queue.enqueue(job_id)
     return ids

@@ -224,6 +224,8 @@ async def create_job(
         extra = json.loads(params or "{}")
     except json.JSONDecodeError as exc:
         raise HTTPException(422, f"params is not valid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise HTTPException(422, "params is nested too deeply") from exc
     if not isinstance(extra, dict):
         raise HTTPException(422, "params must be a JSON object of parameter -> value")
     fields = {"iterations": iterations, "delta": delta, "alpha_mc": alpha_mc,

@@ -12,6 +12,7 @@ import ipaddress
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
+from urllib.parse import urlsplit, urlunsplit
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -31,6 +32,9 @@ class Settings(BaseSettings):
     auth: Literal["auto", "on", "off"] = Field(
         "auto", description="auto: no auth when listening on loopback only, tokens otherwise")
     tokens: str = Field("", description="API tokens, 'user:token,user2:token2'")
+    loopback_hosts: str = Field(
+        "localhost,127.0.0.1,::1", description="without auth (loopback), the Host names "
+        "requests may carry and the Origins of state-changing requests (service.origin)")
     web_dir: Path | None = Field(
         None, description="built front end served at /; default web/dist, else web/")
     device: str = Field("auto", description="solver device for workers (auto, cpu, cuda)")
@@ -46,6 +50,9 @@ class Settings(BaseSettings):
     max_points: int = 1_000_000
     max_iterations: int = 1_000_000
     max_active_jobs_per_user: int = 100
+    max_crashes: int = Field(3, ge=1, description=(
+        "runs of one job that may end with their worker gone (killed for memory, "
+        "crashed) before the job fails instead of being queued again"))
     # worker behaviour
     progress_every_s: float = 1.0
     heartbeat_every_s: float = 5.0
@@ -93,3 +100,16 @@ def is_loopback(host: str) -> bool:
 def get_settings() -> Settings:
     """The process-wide settings (read once from the environment)."""
     return Settings()
+
+
+def masked(url: str) -> str:
+    """A URL with its password replaced by *** (for logs and the console)."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.hostname or ""
+    if ":" in host:  # an IPv6 literal
+        host = f"[{host}]"
+    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))

@@ -74,3 +74,99 @@ def test_concurrent_submits_with_one_id_give_one_job(server) -> None:
         listed = httpx.get(f"{server.url}/api/v1/jobs", headers=HEADERS, timeout=30).json()
         rows = listed["items"]
         assert sum(1 for j in rows if j["id"] == job_id) == 1
+
+
+def test_every_answer_has_a_request_id_and_nested_params_get_a_422(server) -> None:
+    health = httpx.get(f"{server.url}/api/v1/health", timeout=30)
+    assert len(health.headers["x-request-id"]) == 16
+    nested = "[" * 100_000 + "]" * 100_000  # json.loads: RecursionError, not a decode error
+    r = httpx.post(f"{server.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                   files={"files": ("seq.npz", _upload(3, 100))}, data={"params": nested})
+    assert r.status_code == 422 and "nested too deeply" in r.json()["detail"], r.text
+    assert r.headers["x-request-id"] != health.headers["x-request-id"]
+    r = httpx.post(f"{server.url}/api/v1/jobs/from-sample", headers={
+        **HEADERS, "content-type": "application/json"}, content=nested, timeout=60)
+    assert 400 <= r.status_code < 500 and isinstance(r.json()["detail"], str), r.text
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 3 MiB tmpfs for a server's data folder (needs mount rights: root)."""
+    import subprocess
+
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    require(done.returncode == 0, f"cannot mount a small tmpfs here: {done.stderr.strip()}")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_full_disk_answers_507_and_keeps_nothing(small_disk) -> None:
+    srv = Server(small_disk / "data", base_env(TCSR_AUTH="on",
+                                                TCSR_TOKENS=f"alice:{TOKENS['alice']}"),
+                 no_worker=True)
+    try:
+        data = _upload(frames=8, points=40_000)  # 3.8 MB: more than the disk holds
+        r = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                       files={"files": ("seq.npz", data)})
+        assert r.status_code == 507, (r.status_code, r.text)
+        body = r.json()
+        assert "disk is full" in body["detail"] and body["request_id"] in body["detail"]
+        assert r.headers["x-request-id"] == body["request_id"]
+        assert list((small_disk / "data" / "tmp").iterdir()) == []
+        assert not any((small_disk / "data" / "jobs").iterdir())
+        listed = httpx.get(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=30).json()
+        assert listed["total"] == 0
+        # the service keeps serving once there is room: a small upload is taken
+        r = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                       files={"files": ("seq.npz", _upload(3, 500))})
+        assert r.status_code == 201, r.text
+    finally:
+        srv.stop()
+
+
+def test_a_body_without_a_token_is_refused_before_it_is_read(server) -> None:
+    """The headers of a 100 MB upload without a token (or with a wrong one) get
+    their 401 at once: the server does not wait for, spool or parse the body."""
+    import socket
+    from urllib.parse import urlparse
+
+    url = urlparse(server.url)
+    for auth in ("", "Authorization: Bearer not-a-token\r\n"):
+        with socket.create_connection((url.hostname, url.port), timeout=10) as sock:
+            sock.sendall((f"POST /api/v1/jobs HTTP/1.1\r\nHost: {url.netloc}\r\n{auth}"
+                          "Content-Type: multipart/form-data; boundary=x\r\n"
+                          "Content-Length: 104857600\r\n\r\n").encode())
+            answer = b""
+            while b"\r\n\r\n" not in answer or not answer.rstrip().endswith(b"}"):
+                chunk = sock.recv(4096)  # socket.timeout here: the server waited for the body
+                if not chunk:
+                    break
+                answer += chunk
+        head, _, body = answer.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 401"), answer[:300]
+        assert b"API token" in body and b"x-request-id" in head.lower()
+
+
+def test_without_auth_only_this_machines_pages_are_served(tmp_path) -> None:
+    """Loopback without tokens: a rebound DNS name in Host gets a 400, a cross-site
+    post (another Origin) a 403, both JSON; the machine's own pages go through."""
+    srv = Server(tmp_path / "data", base_env(), no_worker=True)  # auth auto: off here
+    try:
+        rebound = httpx.get(f"{srv.url}/api/v1/jobs", headers={"Host": "evil.example"},
+                            timeout=30)
+        assert rebound.status_code == 400 and "evil.example" in rebound.json()["detail"]
+        body = {"sample": "walker", "params": {"iterations": 10}}
+        cross = httpx.post(f"{srv.url}/api/v1/jobs/from-sample", json=body, timeout=30,
+                           headers={"Origin": "http://evil.example"})
+        assert cross.status_code == 403 and "cross-site" in cross.json()["detail"], cross.text
+        assert httpx.get(f"{srv.url}/api/v1/jobs", timeout=30).json()["total"] == 0
+        own = httpx.post(f"{srv.url}/api/v1/jobs/from-sample", json=body, timeout=60,
+                         headers={"Origin": srv.url})
+        assert own.status_code == 201, own.text
+        local = httpx.get(f"http://localhost:{srv.port}/api/v1/health", timeout=30)
+        assert local.status_code == 200
+    finally:
+        srv.stop()

@@ -146,7 +146,7 @@ def test_concurrent_migrations_on_postgresql() -> None:
         from service.db.session import MIGRATIONS
 
         assert version == [(ScriptDirectory(str(MIGRATIONS)).get_current_head(),)]
-        assert version == [("0002",)]  # jobs.quality
+        assert version == [("0003",)]  # jobs.crashes
     finally:
         with psycopg.connect(admin, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")
@@ -172,3 +172,14 @@ print("torch" in sys.modules)
                        env=base_env(), timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_urls_are_printed_without_their_passwords() -> None:
+    from service.settings import masked
+
+    assert masked("postgresql+psycopg://tcsr:secret@db:5432/tcsr") == \
+        "postgresql+psycopg://tcsr:***@db:5432/tcsr"
+    assert masked("redis://:pw@redis:6379/0") == "redis://:***@redis:6379/0"
+    assert masked("amqp://guest:guest@[::1]:5672//") == "amqp://guest:***@[::1]:5672//"
+    assert masked("memory://") == "memory://"
+    assert masked("sqlite:////data/tcsr.db") == "sqlite:////data/tcsr.db"

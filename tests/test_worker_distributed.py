@@ -147,3 +147,30 @@ def test_stopped_worker_hands_its_job_back(cluster, tmp_path) -> None:
         n = conn.execute(f"SELECT count(*) FROM {cluster['schema']}.correspondence_maps "
                          "WHERE job_id = %s", (jid,)).fetchone()[0]
     assert n == 3
+
+
+def test_a_job_that_keeps_killing_its_worker_fails_and_others_run(cluster) -> None:
+    """A poison job: every worker that runs it dies (SIGKILL here, as the kernel's
+    OOM killer does). After max_crashes (3) such runs the reaper fails it with the
+    reason instead of queueing it for ever; a job submitted beside it completes,
+    and a fresh worker ignores the failed job's leftover message."""
+    cluster["stop_workers"]()
+    with Client(cluster["api"].url) as c:
+        poison = c.submit_sample("cylinder", params={**TINY, "iterations": 100_000},
+                                 sample_options={"n_frames": 3, "n_points": 300})["id"]
+        for k in range(3):
+            w = cluster["start_worker"](f"p{k}")
+            name = f"p{k}@test"
+            wait_for(lambda name=name: (j := c.job(poison))["status"] == "running"
+                     and (j["worker"] or "").startswith(name), 90,
+                     f"worker {name} running the poison job")
+            w.kill()
+        failed = wait_for(lambda: (j := c.job(poison))["status"] == "failed" and j, 60,
+                          "the poison job failed")
+        assert "stopped while running it 3 times" in failed["error"], failed["error"]
+        assert failed["attempts"] == 3
+        other = c.submit_sample("sheet", params={**TINY, "iterations": 60},
+                                sample_options={"n_frames": 3, "n_points": 200})["id"]
+        cluster["start_worker"]("p3")
+        assert c.wait(other, timeout=180)["status"] == "succeeded"
+        assert c.job(poison)["status"] == "failed"  # not run a fourth time

@@ -95,6 +95,9 @@ class Job(Base):
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    # Runs that ended with their worker gone (killed, crashed): at settings.max_crashes
+    # the job fails instead of going back to the queue (service.jobs).
+    crashes: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     worker: Mapped[str | None] = mapped_column(String(256), nullable=True)
     device: Mapped[str | None] = mapped_column(String(64), nullable=True)
     # The result's quality report (solver.quality): verdict, reasons, weak frames.
