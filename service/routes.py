@@ -248,7 +248,8 @@ async def create_job(
                 gt_dir.mkdir()
                 (gt_path,) = await save_uploads([ground_truth], gt_dir,
                                                 state.settings.max_upload_bytes)
-                gt = await run_in_threadpool(load_ground_truth, gt_path, len(frames))
+                gt = await run_in_threadpool(load_ground_truth, gt_path, len(frames),
+                                             state.settings)
         except UploadTooLarge as exc:
             raise HTTPException(413, str(exc)) from exc
         except SequenceError as exc:

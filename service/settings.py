@@ -46,6 +46,9 @@ class Settings(BaseSettings):
         "run on divided by worker_concurrency (solver.threads)")
     # limits
     max_upload_bytes: int = 512 * 1024**2
+    max_ground_truth_bytes: int = Field(
+        256 * 1024**2, ge=1024, description="what an uploaded ground truth's arrays may "
+        "expand to (bytes; it is checked before it is read)")
     max_frames: int = 1000
     max_points: int = 1_000_000
     max_iterations: int = 1_000_000

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from typing import Any
@@ -16,6 +17,7 @@ from service.db import CorrespondenceMap, Database, Job, JobStatus
 from service.queue import JobQueue
 from service.settings import Settings
 from service.store import ArtifactStore
+from service.uploads import limits_from
 
 
 class ServiceState:
@@ -96,6 +98,30 @@ class ServiceState:
     def sample_names(self) -> list[str]:
         return list(self.samples())
 
+    def sample_options(self, options: dict[str, Any]) -> dict[str, Any]:
+        """The options checked against the limits *before* anything is generated:
+        ValueError naming the option. A sample needs no more points a frame than
+        the solver works with (the limits' working_points)."""
+        limits = limits_from(self.settings)
+        ranges = {"n_frames": (limits.min_frames, limits.max_frames),
+                  "n_points": (limits.min_points, limits.working_points),
+                  "seed": (0, 2**32 - 1)}
+        out: dict[str, Any] = {}
+        for key, value in options.items():
+            if key in ranges:
+                lo, hi = ranges[key]
+                if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                    raise ValueError(f"{key!r} must be an integer between {lo:,} and {hi:,}, "
+                                     f"got {value!r}")
+            elif key == "noise":
+                if isinstance(value, bool) or not isinstance(value, int | float) \
+                        or not math.isfinite(value) or not 0 <= value <= 0.5:
+                    raise ValueError(f"'noise' must be a number in [0, 0.5], got {value!r}")
+            elif key == "rotate" and not isinstance(value, bool):
+                raise ValueError(f"'rotate' must be true or false, got {value!r}")
+            out[key] = value
+        return out
+
     def make_sample(self, name: str, options: dict[str, Any]
                     ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
         """The frames of a sample and its ground truth {vertices (T, V, 3), faces (F, 3)}."""
@@ -105,7 +131,7 @@ class ServiceState:
         unknown = set(options) - allowed
         if unknown:
             raise ValueError(f"unknown option(s) {sorted(unknown)}; use {sorted(allowed)}")
-        sample = make_sample(name, **options)
+        sample = make_sample(name, **self.sample_options(options))
         return sample.frames, {"vertices": sample.gt_vertices, "faces": sample.faces}
 
     # ------------------------------------------------------------------ info

@@ -8,6 +8,7 @@ the upload survives a rejection.
 from __future__ import annotations
 
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from solver.sequence import (
     SequenceLimits,
     load_sequence_from_files,
 )
+from solver.sequence.archive import checked_members
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -74,12 +76,26 @@ def load_frames(paths: list[Path], settings: Settings) -> LoadedSequence:
     return load_sequence_from_files([(p.name, p) for p in paths], limits=limits_from(settings))
 
 
-def load_ground_truth(path: Path, n_frames: int) -> dict[str, np.ndarray]:
+def load_ground_truth(path: Path, n_frames: int, settings: Settings) -> dict[str, np.ndarray]:
     """A ground-truth mesh sequence: NPZ with `vertices` (T, V, 3), optional `faces` (F, 3).
 
-    Vertex i of every frame must be the same material point. Raises SequenceError.
+    Vertex i of every frame must be the same material point. The archive's
+    central directory is checked first (solver.sequence.archive: member names,
+    ratios) and its arrays may expand to settings.max_ground_truth_bytes at
+    most, so reading it costs memory bounded by that, not by the compression
+    ratio. Raises SequenceError.
     """
     where = f"ground truth {path.name}"
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as zf:
+            members = checked_members(zf, limits_from(settings), where)
+        expanded = sum(info.file_size for _, info in members)
+        if expanded > settings.max_ground_truth_bytes:
+            raise SequenceError(f"{where}: its arrays expand to {expanded:,} bytes; at most "
+                                f"{settings.max_ground_truth_bytes:,} are allowed "
+                                f"(TCSR_MAX_GROUND_TRUTH_BYTES)")
+    elif path.stat().st_size > settings.max_ground_truth_bytes:
+        raise SequenceError(f"{where}: larger than {settings.max_ground_truth_bytes:,} bytes")
     try:
         with np.load(path, allow_pickle=False) as z:
             if "vertices" not in z.files:

@@ -170,3 +170,45 @@ def test_without_auth_only_this_machines_pages_are_served(tmp_path) -> None:
         assert local.status_code == 200
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize(("options", "named"), [
+    ({"n_points": 3_000_000, "n_frames": 40}, "n_points"),
+    ({"n_frames": 100_000}, "n_frames"),
+    ({"n_points": 1.5}, "n_points"),
+    ({"noise": 1e308}, "noise"),
+    ({"rotate": "yes"}, "rotate"),
+])
+def test_sample_options_are_checked_before_anything_is_generated(server, options,
+                                                                  named) -> None:
+    import time
+
+    started = time.monotonic()
+    r = httpx.post(f"{server.url}/api/v1/jobs/from-sample", headers=HEADERS, timeout=60,
+                   json={"sample": "walker", "sample_options": options})
+    assert r.status_code == 422 and f"'{named}'" in r.json()["detail"], r.text
+    assert time.monotonic() - started < 5  # the 3-million-point sample took 99 s to refuse
+
+
+def _peak_rss_mb(pid: int) -> float:
+    """The process's peak resident set (VmHWM, Linux) in MB."""
+    from pathlib import Path
+
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmHWM")
+
+
+def test_a_ground_truth_bomb_is_refused_before_it_is_read(server, tmp_path) -> None:
+    """A 0.6 MB ground-truth NPZ that expands to 576 MB: refused from its zip
+    directory, the API's peak memory unmoved (it grew 219 MB for 192 MB before)."""
+    bomb = io.BytesIO()
+    np.savez_compressed(bomb, vertices=np.zeros((6, 4_000_000, 3)))
+    assert len(bomb.getvalue()) < 2 * 1024**2
+    before = _peak_rss_mb(server.proc.pid)
+    r = httpx.post(f"{server.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                   files={"files": ("seq.npz", _upload(6, 500)),
+                          "ground_truth": ("gt.npz", bomb.getvalue())})
+    assert r.status_code == 400 and "ground truth" in r.json()["detail"], r.text
+    assert _peak_rss_mb(server.proc.pid) - before < 50
