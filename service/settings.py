@@ -53,6 +53,9 @@ class Settings(BaseSettings):
     max_points: int = 1_000_000
     max_iterations: int = 1_000_000
     max_active_jobs_per_user: int = 100
+    max_job_s: float = Field(
+        24 * 3600.0, ge=0, description="wall-clock seconds a job may run over all its "
+        "attempts before it fails (0: no limit)")
     max_crashes: int = Field(3, ge=1, description=(
         "runs of one job that may end with their worker gone (killed for memory, "
         "crashed) before the job fails instead of being queued again"))

@@ -212,3 +212,22 @@ def test_a_ground_truth_bomb_is_refused_before_it_is_read(server, tmp_path) -> N
                           "ground_truth": ("gt.npz", bomb.getvalue())})
     assert r.status_code == 400 and "ground truth" in r.json()["detail"], r.text
     assert _peak_rss_mb(server.proc.pid) - before < 50
+
+
+def test_a_job_past_the_time_limit_fails_with_the_reason(tmp_path) -> None:
+    """TCSR_MAX_JOB_S bounds a job's wall time over its attempts (embedded worker)."""
+    from test_service_support import TINY
+
+    from service.client import Client
+
+    srv = Server(tmp_path / "data", base_env(TCSR_MAX_JOB_S="3", TCSR_PROGRESS_EVERY_S="0.2"))
+    try:
+        with Client(srv.url) as c:
+            job = c.submit_sample("sheet", params={**TINY, "iterations": 200_000},
+                                  sample_options={"n_frames": 3, "n_points": 200})
+            done = c.wait(job["id"], timeout=120)
+        assert done["status"] == "failed", done
+        assert "time limit of 3 s" in done["error"], done["error"]
+        assert done["iteration"] < 200_000
+    finally:
+        srv.stop()

@@ -92,6 +92,7 @@ class JobRunner:
         self._last_write = 0.0
         self._last_check = 0.0
         self._stop_reason: str | None = None
+        self._ran_before_s = 0.0  # the job's elapsed_s when this attempt claimed it
         self._history: list[dict[str, Any]] = []
         self._pending: Any = None
         self._beat_stop = threading.Event()
@@ -122,6 +123,7 @@ class JobRunner:
             job.heartbeat_at = now()
             job.started_at = job.started_at or now()
             job.error = None
+            self._ran_before_s = float(job.elapsed_s or 0.0)
             self._clock = time.monotonic()
             return job
 
@@ -186,11 +188,16 @@ class JobRunner:
         self._last_write = time.monotonic()
 
     def should_stop(self) -> bool:
-        """Stop callback of the solver: cancel flag, job deleted or taken over, shutdown."""
+        """Stop callback of the solver: cancel flag, job deleted or taken over, shutdown,
+        the job's time limit (settings.max_job_s over all its attempts)."""
         if self._stop_reason is not None:
             return True
         if self.ctx.shutdown.is_set():
             self._stop_reason = "shutdown"
+            return True
+        limit = self.ctx.settings.max_job_s
+        if limit and self._ran_before_s + self._ran_s() > limit:
+            self._stop_reason = "time limit"
             return True
         if time.monotonic() - self._last_check < 0.5:
             return False
@@ -276,6 +283,10 @@ class JobRunner:
 
     def _stopped(self) -> str:
         reason = self._stop_reason or "canceled"
+        if reason == "time limit":
+            limit = self.ctx.settings.max_job_s
+            return self._fail(f"the job ran past this server's time limit of {limit:g} s "
+                              f"(TCSR_MAX_JOB_S); fewer iterations or a smaller sequence fit")
         if reason == "canceled":
             with self.ctx.db.session() as s:
                 job = self._own(s)
