@@ -14,7 +14,7 @@ import uuid
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select, text
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -32,6 +32,26 @@ class JobIdTaken(Exception):
     """Another submission created a job with this id first (a concurrent retry)."""
 
 
+class QuotaExceeded(Exception):
+    """The owner has as many unfinished jobs as the limit allows (HTTP 409)."""
+
+
+ACTIVE = (JobStatus.queued, JobStatus.running)
+
+
+def _owner_counts_locked(s: Session, owner: str) -> tuple[int, int]:
+    """(unfinished, stored) jobs of the owner, counted under a per-owner lock so
+    that two submissions cannot both see room for one more: PostgreSQL takes a
+    transaction-scoped advisory lock on the owner; SQLite already holds the
+    database's write lock once the transaction has inserted its row."""
+    if s.get_bind().dialect.name == "postgresql":
+        s.execute(text("SELECT pg_advisory_xact_lock(hashtext(:owner))"), {"owner": owner})
+    active = s.scalar(select(func.count()).select_from(Job).where(
+        Job.owner == owner, Job.status.in_(ACTIVE)))
+    stored = s.scalar(select(func.count()).select_from(Job).where(Job.owner == owner))
+    return int(active or 0), int(stored or 0)
+
+
 def new_job_id(requested: str | None) -> str:
     """A job id: the client's (a UUID, normalised) or a fresh uuid4; ValueError otherwise."""
     if requested is None or requested == "":
@@ -45,13 +65,17 @@ def new_job_id(requested: str | None) -> str:
 def create_job(
     db: Database, store: ArtifactStore, queue: JobQueue, *, job_id: str, owner: str,
     frames: list[np.ndarray], config: dict, name: str, source: str,
-    ground_truth: dict[str, np.ndarray] | None = None,
+    ground_truth: dict[str, np.ndarray] | None = None, max_active: int | None = None,
+    max_stored: int | None = None,
 ) -> Job:
     """Insert the job and its frames, store the input, enqueue it; returns the row.
 
     frames: T float32 arrays (N_k, 3), already validated. ground_truth: optional
     {"vertices": (T, V, 3), "faces": (F, 3)}. JobIdTaken when a row with job_id
-    exists (nothing of it is touched). On any other failure nothing is left.
+    exists (nothing of it is touched); QuotaExceeded when the owner would have
+    more than max_active unfinished or max_stored jobs in all (checked
+    atomically with the insert).
+    On any other failure nothing is left.
     """
     job = Job(
         id=job_id, owner=owner, name=name, status=JobStatus.queued,
@@ -69,6 +93,15 @@ def create_job(
     try:
         with db.session() as s:
             s.add(job)
+            s.flush()  # the insert first: SQLite's write lock, the id's claim
+            if max_active is not None or max_stored is not None:
+                active, stored = _owner_counts_locked(s, owner)
+                if max_active is not None and active > max_active:
+                    raise QuotaExceeded(f"you have {max_active} unfinished jobs, the limit "
+                                        f"is {max_active}")
+                if max_stored is not None and stored > max_stored:
+                    raise QuotaExceeded(f"you keep {max_stored} jobs, the limit is "
+                                        f"{max_stored}; delete some first")
     except IntegrityError as exc:
         with db.session() as s:
             if s.get(Job, job_id) is None:  # not a duplicate id: some other constraint

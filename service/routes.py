@@ -177,8 +177,12 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
         try:
             job = ops.create_job(state.db, state.store, state.queue, job_id=job_id,
                                  owner=user, frames=frames, config=config.to_dict(),
-                                 name=name, source=source, ground_truth=gt)
+                                 name=name, source=source, ground_truth=gt,
+                                 max_active=state.settings.max_active_jobs_per_user,
+                                 max_stored=state.settings.max_stored_jobs_per_user)
             break
+        except ops.QuotaExceeded as exc:
+            raise HTTPException(409, str(exc)) from exc
         except ops.JobIdTaken:  # a concurrent retry of this submission won the id
             existing = _existing(state, job_id, user)
             if existing is not None:

@@ -53,6 +53,8 @@ class Settings(BaseSettings):
     max_points: int = 1_000_000
     max_iterations: int = 1_000_000
     max_active_jobs_per_user: int = 100
+    max_stored_jobs_per_user: int = Field(
+        1000, ge=1, description="jobs a user may keep, finished ones included")
     max_job_s: float = Field(
         24 * 3600.0, ge=0, description="wall-clock seconds a job may run over all its "
         "attempts before it fails (0: no limit)")

@@ -231,3 +231,65 @@ def test_a_job_past_the_time_limit_fails_with_the_reason(tmp_path) -> None:
         assert done["iteration"] < 200_000
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_the_active_job_quota_holds_against_concurrent_submits(tmp_path, database) -> None:
+    """Eight submissions at once against a limit of three unfinished jobs: three
+    are created, five get a 409, whichever database (the count and the insert
+    are one atomic step)."""
+    extra = {"TCSR_AUTH": "on", "TCSR_TOKENS": f"alice:{TOKENS['alice']}",
+             "TCSR_MAX_ACTIVE_JOBS_PER_USER": "3"}
+    schema = None
+    if database == "postgresql":
+        require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
+        schema = new_schema()
+        with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
+            c.execute(f"CREATE SCHEMA {schema}")
+        extra["TCSR_DATABASE_URL"] = pg_url(schema)
+    srv = Server(tmp_path / "data", base_env(**extra), no_worker=True)
+    try:
+        data = _upload(3, 300)
+
+        def submit(_: int) -> httpx.Response:
+            return httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                              files={"files": ("seq.npz", data)})
+
+        with ThreadPoolExecutor(8) as pool:
+            codes = sorted(r.status_code for r in pool.map(submit, range(8)))
+        assert codes == [201] * 3 + [409] * 5, codes
+        listed = httpx.get(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=30).json()
+        assert listed["total"] == 3
+    finally:
+        srv.stop()
+        if schema is not None:
+            with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test",
+                                 autocommit=True) as c:
+                c.execute(f"DROP SCHEMA {schema} CASCADE")
+
+
+def test_a_user_keeps_at_most_the_stored_job_quota(tmp_path) -> None:
+    """Finished jobs count too (TCSR_MAX_STORED_JOBS_PER_USER): past it, a 409 that
+    says to delete some; after a delete there is room again."""
+    srv = Server(tmp_path / "data", base_env(
+        TCSR_AUTH="on", TCSR_TOKENS=f"alice:{TOKENS['alice']}",
+        TCSR_MAX_STORED_JOBS_PER_USER="2"), no_worker=True)
+    try:
+        data = _upload(3, 300)
+
+        def submit() -> httpx.Response:
+            return httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                              files={"files": ("seq.npz", data)})
+
+        first, second = submit(), submit()
+        assert first.status_code == second.status_code == 201
+        for job in (first, second):  # finished (canceled) jobs still count
+            httpx.post(f"{srv.url}/api/v1/jobs/{job.json()['id']}/cancel", headers=HEADERS,
+                       timeout=30).raise_for_status()
+        third = submit()
+        assert third.status_code == 409 and "delete some" in third.json()["detail"]
+        httpx.delete(f"{srv.url}/api/v1/jobs/{first.json()['id']}", headers=HEADERS,
+                     timeout=30).raise_for_status()
+        assert submit().status_code == 201
+    finally:
+        srv.stop()
