@@ -65,11 +65,14 @@ class Progress:
 
 
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """write(tmp) then rename onto path: a crash leaves no half file."""
+    """write(tmp) to a name of its own, sync it, then rename onto path: a crash
+    leaves no half file and two writers never share a temporary file."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
     os.close(fd)
     try:
         write(Path(tmp))
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
