@@ -56,6 +56,10 @@ class Reaper(threading.Thread):
                                         s.max_crashes)
                 for job_id in ids:
                     log.warning("job %s: worker heartbeat stale, requeued", job_id)
+                if not self.state.queue.in_process and s.requeue_lost_after_s:
+                    for job_id in ops.requeue_lost(self.state.db, self.state.queue,
+                                                   s.requeue_lost_after_s):
+                        log.warning("job %s: queued but not in the broker, sent again", job_id)
             except Exception:
                 log.exception("stale-job reaper failed")
 

@@ -83,7 +83,7 @@ def create_job(
         n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
         has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
         total_iterations=total_steps(SolverConfig.from_dict(config), len(frames)),
-        losses={},
+        losses={}, queued_at=datetime.now(UTC),
     )
     job.frames = [
         Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],
@@ -167,6 +167,7 @@ def restart(db: Database, store: ArtifactStore, queue: JobQueue, job_id: str) ->
         job.stage = "queued"
         job.cancel_requested = False
         job.crashes = 0  # the user asked for another run: it gets every try again
+        job.queued_at = datetime.now(UTC)
         job.error = None
         job.finished_at = None
         job.worker = None
@@ -189,7 +190,7 @@ def _crashed(job: Job, max_crashes: int) -> bool:
     job.crashes = (job.crashes or 0) + 1
     job.worker = None
     if job.crashes < max_crashes:
-        job.status, job.stage = JobStatus.queued, "requeued"
+        job.status, job.stage, job.queued_at = JobStatus.queued, "requeued", datetime.now(UTC)
         return False
     job.status, job.stage, job.finished_at = JobStatus.failed, "failed", datetime.now(UTC)
     job.eta_s = None
@@ -211,6 +212,7 @@ def requeue_unfinished(db: Database, queue: JobQueue, max_crashes: int) -> list[
             if job.status == JobStatus.running and _crashed(job, max_crashes):
                 continue
             job.status, job.worker, job.stage = JobStatus.queued, None, "queued"
+            job.queued_at = datetime.now(UTC)
             ids.append(job.id)
     for job_id in ids:
         queue.enqueue(job_id)
@@ -229,6 +231,30 @@ def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
         stale = list(s.scalars(select(Job).where(
             Job.status == JobStatus.running, Job.heartbeat_at < cutoff).with_for_update()))
         ids = [job.id for job in stale if not _crashed(job, max_crashes)]
+    for job_id in ids:
+        queue.enqueue(job_id)
+    return ids
+
+
+def requeue_lost(db: Database, queue: JobQueue, after_s: float) -> list[str]:
+    """Send again the jobs that have waited as queued for after_s seconds since
+    they were last sent, but that the broker does not hold (a message lost to a
+    Redis restart, or an enqueue that failed after the commit). Where the broker
+    cannot tell what it holds, every such job is sent again: a duplicate
+    message is harmless (a worker skips a job that runs or has ended, see
+    worker.tasks). Returns the ids sent."""
+    cutoff = datetime.now(UTC) - timedelta(seconds=after_s)
+    with db.session() as s:
+        waiting = list(s.scalars(select(Job).where(
+            Job.status == JobStatus.queued,
+            func.coalesce(Job.queued_at, Job.created_at) < cutoff).with_for_update()))
+        if not waiting:
+            return []
+        held = queue.pending_ids()
+        lost = [job for job in waiting if held is None or job.id not in held]
+        for job in lost:
+            job.queued_at = datetime.now(UTC)
+        ids = [job.id for job in lost]
     for job_id in ids:
         queue.enqueue(job_id)
     return ids

@@ -7,6 +7,7 @@ carries only the job id; the job row is the record of truth.
 
 from __future__ import annotations
 
+import re
 import threading
 
 from celery import Celery
@@ -14,6 +15,7 @@ from celery import Celery
 from service.settings import Settings
 
 RUN_JOB = "tcsr.run_job"
+_UUID = re.compile(rb"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
 TASK_MODULE = "worker.tasks"
 _latest: list[Celery] = []
 
@@ -61,6 +63,22 @@ class JobQueue:
     def enqueue(self, job_id: str) -> None:
         """Queue `tcsr.run_job(job_id)`."""
         self.app.send_task(RUN_JOB, args=[job_id], queue=self.settings.queue)
+
+    def pending_ids(self) -> set[str] | None:
+        """Job ids the broker holds: waiting in the queue or taken by a worker and not
+        yet acknowledged. Redis only (kombu keeps them in the queue's list and in
+        the `unacked` hash); None where the broker cannot be asked. The ids are
+        found in the raw messages (their headers name the task's arguments)."""
+        if not self.settings.broker_url.startswith(("redis://", "rediss://")):
+            return None
+        import redis
+
+        try:
+            client = redis.Redis.from_url(self.settings.broker_url)
+            raw = [*client.lrange(self.settings.queue, 0, -1), *client.hvals("unacked")]
+        except redis.RedisError:
+            return None
+        return {m.decode() for blob in raw for m in _UUID.findall(blob)}
 
     def length(self) -> int | None:
         """Messages waiting in the broker's queue (None when it cannot be asked)."""

@@ -66,6 +66,9 @@ class Settings(BaseSettings):
     heartbeat_every_s: float = 5.0
     stale_after_s: float = 120.0
     reaper_every_s: float = 30.0
+    requeue_lost_after_s: float = Field(
+        300.0, ge=0, description="a job queued this long that the broker does not hold "
+        "is sent again (its message was lost); 0: never")
     visibility_timeout_s: int = 7 * 24 * 3600
     events_poll_s: float = 0.5
 

@@ -161,7 +161,8 @@ import sys
 from fastapi.testclient import TestClient
 from service.app import create_app
 from service.settings import Settings
-with TestClient(create_app(Settings(data_dir={str(tmp_path)!r}))) as c:
+with TestClient(create_app(Settings(data_dir={str(tmp_path)!r})),
+                base_url="http://127.0.0.1") as c:  # a loopback Host (service.origin)
     for path in ("info", "samples", "parameters", "jobs", "health"):
         assert c.get("/api/v1/" + path).status_code == 200, path
     r = c.post("/api/v1/jobs/from-sample", json={{"sample": "sheet", "params": {{}}}})

@@ -255,8 +255,17 @@ def test_nearest_lookup_pool_threads_run_openmp_on_one_thread() -> None:
             return {lib["num_threads"] for lib in threadpool_info()
                     if lib["user_api"] == "openmp"}
 
+        def libraries() -> list[tuple[str, int]]:
+            return [(lib["filepath"], lib["num_threads"]) for lib in threadpool_info()
+                    if lib["user_api"] == "openmp"]
+
+        # A fresh pool: its threads limit every OpenMP library loaded when they
+        # start, pykdtree's among them (solver.nearest imports it first). One
+        # loaded later (scikit-learn's, by a peer of bench/compare.py) is not
+        # pykdtree's and keeps its own count.
+        nearest_module._pool.cache_clear()
         inside = nearest_module._pool(2).submit(openmp_threads).result()
-        assert inside == {1}
+        assert inside == {1}, nearest_module._pool(2).submit(libraries).result()
         assert torch.get_num_threads() == 2
         assert max(openmp_threads()) >= 2
     finally:

@@ -42,7 +42,8 @@ def cluster(tmp_path_factory):
     env = base_env(TCSR_DATABASE_URL=pg_url(schema), TCSR_BROKER_URL="redis://127.0.0.1:6379/0",
                    TCSR_QUEUE=queue, TCSR_DATA_DIR=str(root / "shared"),
                    TCSR_STALE_AFTER_S="4", TCSR_HEARTBEAT_EVERY_S="1",
-                   TCSR_REAPER_EVERY_S="1", TCSR_PROGRESS_EVERY_S="0.3")
+                   TCSR_REAPER_EVERY_S="1", TCSR_PROGRESS_EVERY_S="0.3",
+                   TCSR_REQUEUE_LOST_AFTER_S="3")
     api = Server(root / "shared", env, no_worker=True)
     workers: list[Proc] = []
 
@@ -57,7 +58,7 @@ def cluster(tmp_path_factory):
             w.stop()
 
     yield {"api": api, "start_worker": start_worker, "stop_workers": stop_workers,
-           "root": root, "schema": schema}
+           "root": root, "schema": schema, "queue": queue}
     for w in workers:
         w.stop()
     api.stop()
@@ -174,3 +175,23 @@ def test_a_job_that_keeps_killing_its_worker_fails_and_others_run(cluster) -> No
         cluster["start_worker"]("p3")
         assert c.wait(other, timeout=180)["status"] == "succeeded"
         assert c.job(poison)["status"] == "failed"  # not run a fourth time
+
+
+def test_a_lost_message_is_sent_again(cluster) -> None:
+    """The broker loses a queued job's message (here: its Redis list is deleted, as
+    a Redis restart without persistence does): the API's reconciler finds the job
+    queued in the database but not in the broker and sends it again; a worker
+    started afterwards runs it."""
+    import redis
+
+    cluster["stop_workers"]()
+    broker = redis.Redis.from_url("redis://127.0.0.1:6379/0")
+    with Client(cluster["api"].url) as c:
+        jid = c.submit_sample("sheet", params={**TINY, "iterations": 60},
+                              sample_options={"n_frames": 3, "n_points": 200})["id"]
+        assert broker.llen(cluster["queue"]) >= 1
+        broker.delete(cluster["queue"])
+        wait_for(lambda: broker.llen(cluster["queue"]) >= 1, 30, "the message sent again")
+        assert c.job(jid)["status"] == "queued"
+        cluster["start_worker"]("w7")
+        assert c.wait(jid, timeout=180)["status"] == "succeeded"

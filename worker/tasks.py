@@ -298,6 +298,7 @@ class JobRunner:
             with self.ctx.db.session() as s:
                 job = self._own(s)
                 job.status, job.stage, job.worker = JobStatus.queued, "interrupted", None
+                job.queued_at = now()
                 self._record_elapsed(job)
             if self.requeue is not None:
                 self.requeue()

@@ -1,4 +1,5 @@
-"""jobs.crashes: runs of the job that ended with their worker gone (poison jobs)
+"""jobs.crashes: runs of the job that ended with their worker gone (poison jobs);
+jobs.queued_at: when the job was last sent to the broker (the lost-message reconciler)
 
 Revision ID: 0003
 Revises: 0002
@@ -20,8 +21,10 @@ def upgrade() -> None:
     with op.batch_alter_table("jobs", schema=None) as batch_op:
         batch_op.add_column(sa.Column("crashes", sa.Integer(), nullable=False,
                                       server_default="0"))
+        batch_op.add_column(sa.Column("queued_at", sa.DateTime(), nullable=True))
 
 
 def downgrade() -> None:
     with op.batch_alter_table("jobs", schema=None) as batch_op:
+        batch_op.drop_column("queued_at")
         batch_op.drop_column("crashes")
