@@ -536,18 +536,24 @@ def parameters(user: User) -> dict[str, Any]:
 
 
 @router.get("/info", response_model=Info, tags=["meta"])
-def info(state: State) -> Info:
-    """Version, limits, queue length, workers and device."""
+def info(state: State, request: Request) -> Info:
+    """Version, limits, methods; queue length, workers and device too for a valid
+    token (or without auth)."""
     from solver.config import METHODS, PRESETS
 
     s = state.settings
+    known = not state.auth.enabled or state.auth.refusal(
+        request.headers.get("authorization", ""), request.query_params.get("token", "")) is None
     return Info(
         version=solver.__version__, auth=state.auth.enabled,
         limits={"max_upload_bytes": s.max_upload_bytes, "max_frames": s.max_frames,
                 "max_points": s.max_points, "max_iterations": s.max_iterations,
-                "max_active_jobs_per_user": s.max_active_jobs_per_user},
-        queue_length=state.queue_length(), workers=state.worker_names(),
-        embedded_worker=state.embedded_worker is not None, device=state.device_report(),
+                "max_active_jobs_per_user": s.max_active_jobs_per_user,
+                "max_stored_jobs_per_user": s.max_stored_jobs_per_user},
+        queue_length=state.queue_length() if known else None,
+        workers=state.worker_names() if known else None,
+        embedded_worker=(state.embedded_worker is not None) if known else None,
+        device=state.device_report() if known else None,
         methods=list(METHODS), presets=list(PRESETS),
     )
 

@@ -124,13 +124,16 @@ class Correspondences(BaseModel):
 
 
 class Info(BaseModel):
+    """What the service is. With auth on, the deployment's details (queue length,
+    workers, device) only for a valid token: null for anonymous requests."""
+
     version: str
     auth: bool
     limits: dict[str, int]
     queue_length: int | None
-    workers: list[str]
-    embedded_worker: bool
-    device: str
+    workers: list[str] | None
+    embedded_worker: bool | None
+    device: str | None
     methods: list[str]
     presets: list[str]
 

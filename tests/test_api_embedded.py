@@ -65,12 +65,20 @@ def finished(server, alice, tmp_path_factory):
     return final, seen, sample
 
 
+def _auth(user: str = "alice") -> dict[str, str]:
+    return {"Authorization": f"Bearer {TOKENS[user]}"}
+
+
 def test_startup_message_and_info(server) -> None:
     out = server.output()
     assert "auth ON" in out and "one worker in this process" in out
-    info = httpx.get(f"{server.url}/api/v1/info").json()
+    anonymous = httpx.get(f"{server.url}/api/v1/info").json()  # what anyone may know
+    assert anonymous["auth"] is True and anonymous["limits"]["max_upload_bytes"] == MAX_UPLOAD
+    assert anonymous["workers"] is anonymous["device"] is anonymous["queue_length"] is None
+    info = httpx.get(f"{server.url}/api/v1/info", headers=_auth()).json()
     assert info["auth"] is True and info["embedded_worker"] is True
     assert info["workers"] and info["limits"]["max_upload_bytes"] == MAX_UPLOAD
+    assert info["device"] and info["queue_length"] is not None
     assert httpx.get(f"{server.url}/api/v1/health").json()["database"] is True
 
 
@@ -200,18 +208,19 @@ def test_info_counts_the_queued_jobs(server, alice) -> None:
                    for _ in range(2)]
         queued = alice.jobs(status="queued", limit=200)["total"]
         assert queued >= 2
-        info = httpx.get(f"{server.url}/api/v1/info").json()
+        info = httpx.get(f"{server.url}/api/v1/info", headers=_auth()).json()
         assert info["queue_length"] == queued, info
         # a canceled queued job leaves its message in the broker: no longer counted
         alice.cancel(waiting.pop())
-        info = httpx.get(f"{server.url}/api/v1/info").json()
+        info = httpx.get(f"{server.url}/api/v1/info", headers=_auth()).json()
         assert info["queue_length"] == queued - 1, info
     finally:
         for job_id in waiting:
             alice.cancel(job_id)
         alice.cancel(busy["id"])
         wait_for(lambda: alice.job(busy["id"])["status"] == "canceled", 20, "the cancel")
-    assert httpx.get(f"{server.url}/api/v1/info").json()["queue_length"] == 0
+    assert httpx.get(f"{server.url}/api/v1/info",
+                     headers=_auth()).json()["queue_length"] == 0
 
 
 def test_canceled_job_reports_how_long_it_ran(alice) -> None:

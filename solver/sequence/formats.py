@@ -9,6 +9,7 @@ area-uniform surface samples is decided by the loader (solver.sequence.load).
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,20 +128,28 @@ def read_obj(name: str, src: Source) -> RawFrame:
 
 
 def read_xyz(name: str, src: Source) -> RawFrame:
-    """Text, one point a line: x y z [more columns ignored]; '#' comments; commas allowed."""
+    """Text, one point a line: x y z [more columns ignored]; '#' comments; commas allowed.
+
+    Parsed by numpy's C reader from the bytes (commas made spaces in one pass):
+    memory of the order of the file and the points, never a Python object a line.
+    """
     raw = src if isinstance(src, bytes | bytearray) else Path(src).read_bytes()
     try:
-        text = raw.decode("utf-8")
+        raw.decode("utf-8")  # a check only: numpy reads the bytes
     except UnicodeDecodeError as exc:
         raise SequenceError(f"{name}: not a text file (x y z per line)") from exc
-    lines = [ln.replace(",", " ") for ln in text.splitlines()]
-    lines = [ln for ln in lines if ln.strip() and not ln.lstrip().startswith(("#", "//"))]
-    if not lines:
-        raise SequenceError(f"{name}: empty frame (no points)")
+    text = io.BytesIO(bytes(raw).replace(b",", b" "))
     try:
-        arr = np.loadtxt(lines, dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():  # an empty file: our own error below
+            warnings.simplefilter("ignore", UserWarning)
+            arr = np.loadtxt(text, dtype=np.float64, comments=["#", "//"], ndmin=2,
+                             usecols=(0, 1, 2), encoding="utf-8")
     except ValueError as exc:
+        if "column" in str(exc) and "index" in str(exc):
+            raise SequenceError(f"{name}: expected at least 3 columns (x y z)") from exc
         raise SequenceError(f"{name}: not x y z numbers per line ({exc})") from exc
+    if arr.size == 0:
+        raise SequenceError(f"{name}: empty frame (no points)")
     return RawFrame(_xyz_columns(arr, name))
 
 
