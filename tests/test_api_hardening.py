@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import uuid
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import httpx
 import numpy as np
@@ -22,25 +23,36 @@ from test_service_support import TOKENS, Server, base_env, new_schema, pg_url, p
 
 pytestmark = pytest.mark.server
 HEADERS = {"Authorization": f"Bearer {TOKENS['alice']}"}
+ADMIN_URL = "postgresql://postgres@127.0.0.1:5432/test"
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def server(request, tmp_path_factory):
     root = tmp_path_factory.mktemp(f"hardening-{request.param}")
-    extra = {"TCSR_AUTH": "on", "TCSR_TOKENS": f"alice:{TOKENS['alice']}"}
-    schema = None
-    if request.param == "postgresql":
-        require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
-        schema = new_schema()
-        with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
-            c.execute(f"CREATE SCHEMA {schema}")
-        extra["TCSR_DATABASE_URL"] = pg_url(schema)
-    srv = Server(root / "data", base_env(**extra), no_worker=True)
-    srv.root = root / "data"
-    yield srv
-    srv.stop()
-    if schema is not None:
-        with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
+    with database_env(request.param) as extra:
+        srv = Server(root / "data", base_env(**extra, TCSR_AUTH="on",
+                                             TCSR_TOKENS=f"alice:{TOKENS['alice']}"),
+                     no_worker=True)
+        srv.root = root / "data"
+        yield srv
+        srv.stop()
+
+
+@contextmanager
+def database_env(database: str):
+    """{} for SQLite (the data folder's file); for PostgreSQL, TCSR_DATABASE_URL of
+    a fresh schema of database `test`, dropped afterwards."""
+    if database == "sqlite":
+        yield {}
+        return
+    require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
+    schema = new_schema()
+    with psycopg.connect(ADMIN_URL, autocommit=True) as c:
+        c.execute(f"CREATE SCHEMA {schema}")
+    try:
+        yield {"TCSR_DATABASE_URL": pg_url(schema)}
+    finally:
+        with psycopg.connect(ADMIN_URL, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")
 
 
@@ -238,16 +250,14 @@ def test_the_active_job_quota_holds_against_concurrent_submits(tmp_path, databas
     """Eight submissions at once against a limit of three unfinished jobs: three
     are created, five get a 409, whichever database (the count and the insert
     are one atomic step)."""
-    extra = {"TCSR_AUTH": "on", "TCSR_TOKENS": f"alice:{TOKENS['alice']}",
-             "TCSR_MAX_ACTIVE_JOBS_PER_USER": "3"}
-    schema = None
-    if database == "postgresql":
-        require(port_open("127.0.0.1", 5432), "PostgreSQL is not running on 127.0.0.1:5432")
-        schema = new_schema()
-        with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
-            c.execute(f"CREATE SCHEMA {schema}")
-        extra["TCSR_DATABASE_URL"] = pg_url(schema)
-    srv = Server(tmp_path / "data", base_env(**extra), no_worker=True)
+    with database_env(database) as extra:
+        srv = Server(tmp_path / "data", base_env(
+            **extra, TCSR_AUTH="on", TCSR_TOKENS=f"alice:{TOKENS['alice']}",
+            TCSR_MAX_ACTIVE_JOBS_PER_USER="3"), no_worker=True)
+        _eight_submits_three_created(srv)
+
+
+def _eight_submits_three_created(srv: Server) -> None:
     try:
         data = _upload(3, 300)
 
@@ -262,10 +272,6 @@ def test_the_active_job_quota_holds_against_concurrent_submits(tmp_path, databas
         assert listed["total"] == 3
     finally:
         srv.stop()
-        if schema is not None:
-            with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test",
-                                 autocommit=True) as c:
-                c.execute(f"DROP SCHEMA {schema} CASCADE")
 
 
 def test_a_user_keeps_at_most_the_stored_job_quota(tmp_path) -> None:
