@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import json
 import secrets
 
 from anyio import to_thread
@@ -20,8 +19,10 @@ from sqlalchemy import select
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.db import ApiToken, Database
+from service.limits import send_json
 
 LOCAL_USER = "local"
+RESOLVED_USER = "tcsr_user"  # the request-state key where AuthFirst leaves the user
 
 
 def hash_token(token: str) -> str:
@@ -54,11 +55,9 @@ class Authenticator:
             row = s.scalar(select(ApiToken).where(ApiToken.token_sha256 == hash_token(token)))
             return row.user if row else None
 
-    def refusal(self, authorization: str, query_token: str) -> str | None:
-        """Why a request with these credentials is refused (None: it is not)."""
-        return self._resolve(authorization, query_token)[1]
-
-    def _resolve(self, authorization: str, query_token: str) -> tuple[str | None, str | None]:
+    def resolve(self, authorization: str, query_token: str) -> tuple[str | None, str | None]:
+        """(user, None) for valid credentials (an Authorization header's bearer
+        token, else ?token=), else (None, why they are refused)."""
         scheme, _, token = authorization.partition(" ")
         if scheme.lower() != "bearer" or not token.strip():
             token = query_token
@@ -71,8 +70,11 @@ class Authenticator:
     def __call__(self, request: Request) -> str:
         if not self.enabled:
             return LOCAL_USER
-        user, reason = self._resolve(request.headers.get("authorization", ""),
-                                     request.query_params.get("token", ""))
+        known = request.scope.get("state", {}).get(RESOLVED_USER)  # AuthFirst's lookup
+        if known is not None:
+            return known
+        user, reason = self.resolve(request.headers.get("authorization", ""),
+                                    request.query_params.get("token", ""))
         if user is None:
             raise HTTPException(401, reason, headers={"WWW-Authenticate": "Bearer"})
         return user
@@ -81,8 +83,8 @@ class Authenticator:
 class AuthFirst:
     """Refuse a request that sends a body without a valid token before reading
     a byte of the body (ASGI middleware): a client without a token cannot make
-    the server spool or parse uploads. The routes' own dependency (Authenticator)
-    still names the user; this only answers 401 sooner."""
+    the server spool or parse uploads. The user it found is left in the request's
+    state for the routes' dependency (Authenticator), so the token is looked up once."""
 
     BODY_METHODS = frozenset({"POST", "PUT", "PATCH"})
 
@@ -100,14 +102,10 @@ class AuthFirst:
         headers = {k.lower(): v for k, v in scope.get("headers") or []}
         authorization = headers.get(b"authorization", b"").decode("latin-1")
         query = Request(scope).query_params.get("token", "")
-        reason = await to_thread.run_sync(self.auth.refusal, authorization, query)
-        if reason is None:
+        user, reason = await to_thread.run_sync(self.auth.resolve, authorization, query)
+        if user is not None:
+            scope.setdefault("state", {})[RESOLVED_USER] = user
             await self.app(scope, receive, send)
             return
-        body = json.dumps({"detail": reason}).encode()
-        await send({"type": "http.response.start", "status": 401,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode()),
-                                (b"www-authenticate", b"Bearer"),
-                                (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": body})
+        await send_json(send, 401, {"detail": reason}, headers=[
+            (b"www-authenticate", b"Bearer"), (b"connection", b"close")])

@@ -14,11 +14,12 @@ status: it is logged and re-raised.
 from __future__ import annotations
 
 import errno
-import json
 import logging
 import uuid
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.limits import send_json
 
 log = logging.getLogger("tcsr.service")
 FULL_DISK = {errno.ENOSPC, errno.EDQUOT}
@@ -63,9 +64,5 @@ class RequestIds:
             if started:
                 raise
             status, sentence = describe(exc)
-            body = json.dumps({"detail": f"{sentence} (request {request_id})",
-                               "request_id": request_id}).encode()
-            await send_with_id({"type": "http.response.start", "status": status,
-                                "headers": [(b"content-type", b"application/json"),
-                                            (b"content-length", str(len(body)).encode())]})
-            await send_with_id({"type": "http.response.body", "body": body})
+            await send_json(send_with_id, status, {"detail": f"{sentence} (request {request_id})",
+                                                   "request_id": request_id})

@@ -52,9 +52,16 @@ class BodyLimit:
         return f"request body larger than the limit of {self.max_bytes} bytes"
 
     async def _refuse(self, send: Send) -> None:
-        body = json.dumps({"detail": self._reason()}).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode()),
-                                (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": body})
+        await send_json(send, 413, {"detail": self._reason()},
+                        headers=[(b"connection", b"close")])
+
+
+async def send_json(send: Send, status: int, body: dict,
+                    headers: list[tuple[bytes, bytes]] | None = None) -> None:
+    """Answer an ASGI request with `body` as JSON (for middleware that answers
+    before or instead of the app: BodyLimit, AuthFirst, LoopbackGuard, RequestIds)."""
+    data = json.dumps(body).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(data)).encode()), *(headers or [])]})
+    await send({"type": "http.response.body", "body": data})

@@ -14,10 +14,11 @@ plain text and knows nothing of Origin, so this is our own.
 
 from __future__ import annotations
 
-import json
 from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Receive, Scope, Send
+
+from service.limits import send_json
 
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
@@ -44,21 +45,16 @@ class LoopbackGuard:
         headers = {k.lower(): v.decode("latin-1") for k, v in scope.get("headers") or []}
         host = host_name(headers.get(b"host", ""))
         if host not in self.hosts:
-            await _refuse(send, 400, f"Host {host!r} is not this machine's (without auth "
-                                     f"only {sorted(self.hosts)} are served)")
+            await send_json(send, 400, {"detail": f"Host {host!r} is not this machine's "
+                                                  f"(without auth only {sorted(self.hosts)} "
+                                                  f"are served)"})
             return
         origin = headers.get(b"origin")
         if (scope.get("method") in UNSAFE_METHODS and origin and origin != "null"
                 and host_name(urlsplit(origin).netloc) not in self.hosts):
-            await _refuse(send, 403, f"cross-site request from {origin} refused: without auth "
-                                     f"only pages of this machine may change jobs")
+            await send_json(send, 403, {"detail": f"cross-site request from {origin} refused: "
+                                                  f"without auth only pages of this machine "
+                                                  f"may change jobs"})
             return
         await self.app(scope, receive, send)
 
-
-async def _refuse(send: Send, status: int, reason: str) -> None:
-    body = json.dumps({"detail": reason}).encode()
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(body)).encode())]})
-    await send({"type": "http.response.body", "body": body})

@@ -158,10 +158,12 @@ def _claim_job_id(
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from exc
     existing = _existing(state, jid, user)
-    if existing is None:
-        return jid, None
-    return jid, Response(existing.model_dump_json(), status_code=200,
-                         media_type="application/json")
+    return jid, None if existing is None else _already(existing)
+
+
+def _already(existing: JobSummary) -> Response:
+    """The 200 answer to a submission of a job that exists (a retry)."""
+    return Response(existing.model_dump_json(), status_code=200, media_type="application/json")
 
 
 def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
@@ -186,8 +188,7 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
         except ops.JobIdTaken:  # a concurrent retry of this submission won the id
             existing = _existing(state, job_id, user)
             if existing is not None:
-                return Response(existing.model_dump_json(), status_code=200,
-                                media_type="application/json")
+                return _already(existing)
     else:
         raise HTTPException(409, f"job id {job_id} is being created and removed; retry")
     body = summary(job).model_dump_json()
@@ -542,8 +543,9 @@ def info(state: State, request: Request) -> Info:
     from solver.config import METHODS, PRESETS
 
     s = state.settings
-    known = not state.auth.enabled or state.auth.refusal(
-        request.headers.get("authorization", ""), request.query_params.get("token", "")) is None
+    known = not state.auth.enabled or state.auth.resolve(
+        request.headers.get("authorization", ""), request.query_params.get("token", ""))[0] \
+        is not None
     return Info(
         version=solver.__version__, auth=state.auth.enabled,
         limits={"max_upload_bytes": s.max_upload_bytes, "max_frames": s.max_frames,

@@ -99,14 +99,17 @@ class ServiceState:
         return list(self.samples())
 
     def sample_options(self, options: dict[str, Any]) -> dict[str, Any]:
-        """The options checked against the limits *before* anything is generated:
+        """The options, checked against the limits *before* anything is generated:
         ValueError naming the option. A sample needs no more points a frame than
         the solver works with (the limits' working_points)."""
+        allowed = {"n_frames", "n_points", "rotate", "noise", "seed"}
+        unknown = set(options) - allowed
+        if unknown:
+            raise ValueError(f"unknown option(s) {sorted(unknown)}; use {sorted(allowed)}")
         limits = limits_from(self.settings)
         ranges = {"n_frames": (limits.min_frames, limits.max_frames),
                   "n_points": (limits.min_points, limits.working_points),
                   "seed": (0, 2**32 - 1)}
-        out: dict[str, Any] = {}
         for key, value in options.items():
             if key in ranges:
                 lo, hi = ranges[key]
@@ -119,18 +122,13 @@ class ServiceState:
                     raise ValueError(f"'noise' must be a number in [0, 0.5], got {value!r}")
             elif key == "rotate" and not isinstance(value, bool):
                 raise ValueError(f"'rotate' must be true or false, got {value!r}")
-            out[key] = value
-        return out
+        return dict(options)
 
     def make_sample(self, name: str, options: dict[str, Any]
                     ) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
         """The frames of a sample and its ground truth {vertices (T, V, 3), faces (F, 3)}."""
         from solver.samples import make_sample
 
-        allowed = {"n_frames", "n_points", "rotate", "noise", "seed"}
-        unknown = set(options) - allowed
-        if unknown:
-            raise ValueError(f"unknown option(s) {sorted(unknown)}; use {sorted(allowed)}")
         sample = make_sample(name, **self.sample_options(options))
         return sample.frames, {"vertices": sample.gt_vertices, "faces": sample.faces}
 

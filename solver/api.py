@@ -7,9 +7,7 @@ the checkpoint is numpy or JSON, readable without torch.
 from __future__ import annotations
 
 import json
-import os
 import platform
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -29,6 +27,7 @@ from solver.correspondence import (
     surface_points,
 )
 from solver.eta import StepClock
+from solver.files import atomic_write
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.quality import QualityReport, QualitySettings, assess, vertex_strain
 from solver.reconstruction import Reconstruction
@@ -64,27 +63,12 @@ class Progress:
     eta_s: float | None = None
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """write(tmp) to a name of its own, sync it, then rename onto path: a crash
-    leaves no half file and two writers never share a temporary file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def _save_npz(path: Path, **arrays: np.ndarray) -> None:
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as handle:
             np.savez_compressed(handle, **arrays)
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def quality_settings(config: SolverConfig) -> QualitySettings:
@@ -279,7 +263,7 @@ class _Attempts:
         """Keep the best attempt's model on disk and start the next attempt afresh."""
         assert self.best is not None
         self.best.trainer.save(self.best_path)
-        _atomic_write(self.ledger, lambda tmp: tmp.write_text(json.dumps(self.log)))
+        atomic_write(self.ledger, lambda tmp: tmp.write_text(json.dumps(self.log)))
         self.checkpoint.unlink(missing_ok=True)
         self.current += 1
 
@@ -424,7 +408,7 @@ def run_reconstruction(
               frame_poor=np.float32(quality.settings["frame_poor"]))
     _save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
     _save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
-    _atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
+    atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
     report = {
         "tcsr_version": solver.__version__,
         "method": config.method,
@@ -454,6 +438,6 @@ def run_reconstruction(
     def write_report(tmp: Path) -> None:
         tmp.write_text(json.dumps(report, indent=1))
 
-    _atomic_write(outdir / "report.json", write_report)
+    atomic_write(outdir / "report.json", write_report)
     report_progress("done", total, 1.0)
     return report

@@ -437,9 +437,10 @@ def _check(config: SolverConfig) -> None:
     need(len(config.decoder_widths) >= 1, "decoder_widths", "a non-empty list")
     for name in ("encoder_widths", "decoder_widths"):
         need(all(1 <= w <= 4096 for w in getattr(config, name)), name, "widths in 1..4096")
-    need(decoder_parameters(config) <= MAX_DECODER_PARAMETERS, "decoder_widths",
+    weights = decoder_parameters(config)
+    need(weights <= MAX_DECODER_PARAMETERS, "decoder_widths",
          f"small enough for at most {MAX_DECODER_PARAMETERS:,} decoder weights over all "
-         f"patches (these give {decoder_parameters(config):,})")
+         f"patches (these give {weights:,})")
     need(0 < config.frame_offset_lr_scale <= 1e3, "frame_offset_lr_scale", "in (0, 1000]")
     need(0 <= config.code_gain <= 1e3, "code_gain", "in [0, 1000]")
     need(0 <= config.output_gain <= 1e3, "output_gain", "in [0, 1000]")

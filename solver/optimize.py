@@ -6,8 +6,6 @@ bounding-box side to 1) before training; `solver.reconstruction` undoes it.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +15,7 @@ import numpy as np
 import torch
 
 from solver.config import SolverConfig
+from solver.files import atomic_write
 from solver.losses import (
     chamfer,
     dsr_distortion,
@@ -353,19 +352,7 @@ class Trainer:
             "generator": self.generator.get_state(),
             "state": self.state.__dict__,
         }
-        path = Path(path)
-        # A name of its own (two runs of one job, one of them stale, never write
-        # into each other's file), synced before it replaces the checkpoint.
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                torch.save(payload, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic_write(Path(path), lambda tmp: torch.save(payload, tmp))
 
     def load(self, path: Path) -> None:
         """Restore a checkpoint written by `save` for the same sequence and model."""

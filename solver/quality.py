@@ -132,6 +132,16 @@ class QualityReport:
         return self.strain
 
 
+def protocol_unit(clouds: list[np.ndarray]) -> float:
+    """The length that is 1 in protocol units: the first cloud's largest
+    bounding-box side. ValueError where it is zero."""
+    first = np.asarray(clouds[0], dtype=np.float64)
+    unit = float((first.max(axis=0) - first.min(axis=0)).max())
+    if not np.isfinite(unit) or unit <= 0:
+        raise ValueError("the first cloud has zero extent")
+    return unit
+
+
 def coverage(surface: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     """(N,) distance of each cloud point (N, 3) to the nearest surface point (V, 3)."""
     dist, _ = cKDTree(np.asarray(surface, dtype=np.float64)).query(cloud)
@@ -168,10 +178,7 @@ def assess(
         raise ValueError(f"points must be (T={len(clouds)}, M, 3), got {points.shape}")
     if np.shape(patch) != points.shape[1:2]:
         raise ValueError(f"patch must be ({points.shape[1]},), got {np.shape(patch)}")
-    first = np.asarray(clouds[0], dtype=np.float64)
-    unit = float((first.max(axis=0) - first.min(axis=0)).max())
-    if not np.isfinite(unit) or unit <= 0:
-        raise ValueError("the first cloud has zero extent")
+    unit = protocol_unit(clouds)
     strain, measured = seam_strain(points, patch, unit, settings)
     per_frame = (np.quantile(strain[:, measured], 0.99, axis=1) if measured.any()
                  else np.zeros(len(points)))
@@ -281,8 +288,7 @@ def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> 
     tracks = np.asarray(tracks, dtype=np.float64)
     if tracks.ndim != 3 or tracks.shape[0] != len(clouds) or tracks.shape[2] != 3:
         raise ValueError(f"tracks must be (T={len(clouds)}, M, 3), got {tracks.shape}")
-    first = np.asarray(clouds[0], dtype=np.float64)
-    unit = float((first.max(axis=0) - first.min(axis=0)).max())
+    unit = protocol_unit(clouds)
     still = tracks[reference]
     fit, still_fit = [], []
     for t, cloud in enumerate(clouds):

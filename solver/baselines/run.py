@@ -32,9 +32,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import solver
-from solver.api import Progress, _atomic_write, _save_npz, quality_settings
+from solver.api import Progress, _save_npz, quality_settings
 from solver.baselines.nricp import NricpMatcher, NricpParams
 from solver.config import SolverConfig
+from solver.files import atomic_write
 from solver.optimize import Cancelled, normalise_frames, resolve_device
 from solver.quality import assess, judge_motion, motion_fit
 from solver.sequence import validate_frames
@@ -168,6 +169,6 @@ def run_baseline(
              "strain": quality.score}]},
         "notes": notes,
     }
-    _atomic_write(outdir / "report.json", lambda tmp: tmp.write_text(json.dumps(result, indent=1)))
+    atomic_write(outdir / "report.json", lambda tmp: tmp.write_text(json.dumps(result, indent=1)))
     report("done", total)
     return result
