@@ -85,12 +85,14 @@ def create_app(settings: Settings, *, host: str | None = None,
             state.embedded_worker = worker
         reaper = Reaper(state)
         reaper.start()
+        state.parser.warm()
         try:
             yield
         finally:
             reaper.stop.set()
             if worker is not None:
                 worker.stop()
+            state.parser.close()
             state.db.dispose()
 
     app = FastAPI(

@@ -14,7 +14,7 @@ import uuid
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
-from sqlalchemy import func, select, text
+from sqlalchemy import and_, case, func, or_, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -36,6 +36,18 @@ class QuotaExceeded(Exception):
     """The owner has as many unfinished jobs as the limit allows (HTTP 409)."""
 
 
+class RateLimited(Exception):
+    """The owner submitted as many jobs in the last minute as the limit allows (HTTP
+    429); retry_after_s: when the oldest of them leaves the window."""
+
+    def __init__(self, message: str, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
+RATE_WINDOW_S = 60.0
+
+
 ACTIVE = (JobStatus.queued, JobStatus.running)
 
 
@@ -52,6 +64,23 @@ def _owner_counts_locked(s: Session, owner: str) -> tuple[int, int]:
     return int(active or 0), int(stored or 0)
 
 
+def check_rate(s: Session, owner: str, max_per_minute: int, *, about_to_add: int = 0) -> None:
+    """RateLimited when the owner's jobs created in the last RATE_WINDOW_S seconds,
+    plus about_to_add not inserted yet, exceed max_per_minute. The rows decide, so
+    every API process counts alike (a job deleted since no longer counts)."""
+    since = datetime.now(UTC) - timedelta(seconds=RATE_WINDOW_S)
+    recent = list(s.scalars(select(Job.created_at).where(
+        Job.owner == owner, Job.created_at > since).order_by(Job.created_at.desc())
+        .limit(max_per_minute + 1)))
+    if len(recent) + about_to_add <= max_per_minute:
+        return
+    oldest = recent[-1]  # when it leaves the window, there is room for one more
+    oldest = oldest if oldest.tzinfo else oldest.replace(tzinfo=UTC)
+    wait = max(1.0, (oldest - since).total_seconds())
+    raise RateLimited(f"you submitted {max_per_minute} jobs in the last minute, the limit "
+                      f"is {max_per_minute}; retry in {wait:.0f} s", wait)
+
+
 def new_job_id(requested: str | None) -> str:
     """A job id: the client's (a UUID, normalised) or a fresh uuid4; ValueError otherwise."""
     if requested is None or requested == "":
@@ -66,15 +95,16 @@ def create_job(
     db: Database, store: ArtifactStore, queue: JobQueue, *, job_id: str, owner: str,
     frames: list[np.ndarray], config: dict, name: str, source: str,
     ground_truth: dict[str, np.ndarray] | None = None, max_active: int | None = None,
-    max_stored: int | None = None,
+    max_stored: int | None = None, max_per_minute: int | None = None,
 ) -> Job:
     """Insert the job and its frames, store the input, enqueue it; returns the row.
 
     frames: T float32 arrays (N_k, 3), already validated. ground_truth: optional
     {"vertices": (T, V, 3), "faces": (F, 3)}. JobIdTaken when a row with job_id
     exists (nothing of it is touched); QuotaExceeded when the owner would have
-    more than max_active unfinished or max_stored jobs in all (checked
-    atomically with the insert).
+    more than max_active unfinished or max_stored jobs in all, RateLimited when
+    it would have created more than max_per_minute in the last minute (all
+    checked atomically with the insert).
     On any other failure nothing is left.
     """
     job = Job(
@@ -94,7 +124,7 @@ def create_job(
         with db.session() as s:
             s.add(job)
             s.flush()  # the insert first: SQLite's write lock, the id's claim
-            if max_active is not None or max_stored is not None:
+            if max_active is not None or max_stored is not None or max_per_minute:
                 active, stored = _owner_counts_locked(s, owner)
                 if max_active is not None and active > max_active:
                     raise QuotaExceeded(f"you have {max_active} unfinished jobs, the limit "
@@ -102,6 +132,8 @@ def create_job(
                 if max_stored is not None and stored > max_stored:
                     raise QuotaExceeded(f"you keep {max_stored} jobs, the limit is "
                                         f"{max_stored}; delete some first")
+            if max_per_minute is not None:
+                check_rate(s, owner, max_per_minute)
     except IntegrityError as exc:
         with db.session() as s:
             if s.get(Job, job_id) is None:  # not a duplicate id: some other constraint
@@ -186,9 +218,11 @@ def delete(db: Database, store: ArtifactStore, job_id: str) -> None:
 
 def _crashed(job: Job, max_crashes: int) -> bool:
     """Count a run of `job` that ended with its worker gone; True (and the job
-    failed, with the reason) once that has happened max_crashes times."""
+    failed, with the reason) once that has happened max_crashes times. Either way
+    the lease moves on, so the old run, should it still be alive, writes nothing."""
     job.crashes = (job.crashes or 0) + 1
     job.worker = None
+    job.lease = (job.lease or 0) + 1
     if job.crashes < max_crashes:
         job.status, job.stage, job.queued_at = JobStatus.queued, "requeued", datetime.now(UTC)
         return False
@@ -258,3 +292,79 @@ def requeue_lost(db: Database, queue: JobQueue, after_s: float) -> list[str]:
     for job_id in ids:
         queue.enqueue(job_id)
     return ids
+
+
+def fair_order(db: Database, hint: str, stale_after_s: float) -> list[str]:
+    """The ids of the jobs a worker may claim now, the fairest first.
+
+    Candidates: every queued job, and the job `hint` (the one the message was sent
+    for) when it is still marked running but its worker stopped beating. Owners
+    take turns: the owner with the fewest running jobs first, then the one served
+    longest ago (never served first); one owner's jobs in the order they were
+    queued. So one user's hundred queued jobs do not hold back another user's one.
+    """
+    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    with db.session() as s:
+        rows = s.execute(select(Job.id, Job.owner, func.coalesce(Job.queued_at, Job.created_at))
+                         .where(or_(and_(Job.status == JobStatus.queued,
+                                         Job.cancel_requested.is_(False)),
+                                    and_(Job.id == hint, Job.status == JobStatus.running,
+                                         Job.heartbeat_at < cutoff)))).all()
+        owners = {owner for _, owner, _ in rows}
+        if not owners:
+            return []
+        running = dict(s.execute(select(Job.owner, func.count()).where(
+            Job.owner.in_(owners), Job.status == JobStatus.running).group_by(Job.owner)).all())
+        served = dict(s.execute(select(Job.owner, func.max(Job.started_at)).where(
+            Job.owner.in_(owners)).group_by(Job.owner)).all())
+    never = datetime.min.replace(tzinfo=UTC)
+
+    def turn(row) -> tuple:
+        job_id, owner, queued = row
+        last = served.get(owner)
+        last = never if last is None else (last if last.tzinfo else last.replace(tzinfo=UTC))
+        queued = queued if queued is None or queued.tzinfo else queued.replace(tzinfo=UTC)
+        return (running.get(owner, 0), last, queued or never, job_id)
+
+    return [job_id for job_id, _, _ in sorted(rows, key=turn)]
+
+
+def claim_next(db: Database, hint: str, worker: str, stale_after_s: float,
+               tries: int = 8) -> Job | None:
+    """Take a lease on the fairest job a worker may run (fair_order), or None.
+
+    The claim is one conditional UPDATE (queued, or running with a stale
+    heartbeat; not canceled) that adds one to the job's lease: on SQLite and
+    PostgreSQL alike two workers cannot both claim one job, and the returned
+    row's `lease` is the fencing token the run must hold for every later write.
+    """
+    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    for job_id in fair_order(db, hint, stale_after_s)[:tries]:
+        stamp = datetime.now(UTC)
+        with db.session() as s:
+            taken = s.execute(update(Job).where(
+                Job.id == job_id, Job.cancel_requested.is_(False),
+                or_(Job.status == JobStatus.queued,
+                    and_(Job.status == JobStatus.running, Job.heartbeat_at < cutoff)),
+            ).values(
+                status=JobStatus.running, lease=Job.lease + 1, worker=worker,
+                attempts=Job.attempts + 1, heartbeat_at=stamp, error=None,
+                started_at=func.coalesce(Job.started_at, stamp),
+                stage=case((Job.attempts == 0, "starting"), else_="resuming"),
+            ).execution_options(synchronize_session=False))
+            if taken.rowcount == 1:
+                return s.get(Job, job_id)
+    return None
+
+
+def hold_lease(s: Session, job_id: str, lease: int) -> Job | None:
+    """In session s: the job, its heartbeat renewed, if its lease is still `lease`;
+    None when the job was deleted or its lease moved on (taken over). The
+    conditional UPDATE locks the row (PostgreSQL) or the database (SQLite) until s
+    commits, so what s does next cannot race a takeover."""
+    held = s.execute(update(Job).where(Job.id == job_id, Job.lease == lease)
+                     .values(heartbeat_at=datetime.now(UTC))
+                     .execution_options(synchronize_session=False))
+    if held.rowcount != 1:
+        return None
+    return s.get(Job, job_id, populate_existing=True)

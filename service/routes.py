@@ -18,6 +18,7 @@ from sqlalchemy.orm import selectinload
 import solver
 from service import jobs as ops
 from service.db import TERMINAL, Job, JobStatus
+from service.parsing import ParseOutOfMemory
 from service.schemas import (
     Correspondences,
     ErrorBody,
@@ -129,12 +130,23 @@ def _config(state: ServiceState, method: str, preset: str,
 
 
 def _check_quota(state: ServiceState, user: str) -> None:
+    """The early, unlocked check before an upload is read (create_job checks again,
+    atomically with the insert)."""
     with state.db.session() as s:
         active = s.scalar(select(func.count()).select_from(Job).where(
             Job.owner == user, Job.status.in_([JobStatus.queued, JobStatus.running])))
-    if active >= state.settings.max_active_jobs_per_user:
-        raise HTTPException(409, f"you have {active} unfinished jobs, the limit is "
-                                 f"{state.settings.max_active_jobs_per_user}")
+        if active >= state.settings.max_active_jobs_per_user:
+            raise HTTPException(409, f"you have {active} unfinished jobs, the limit is "
+                                     f"{state.settings.max_active_jobs_per_user}")
+        try:
+            ops.check_rate(s, user, state.settings.max_submits_per_minute, about_to_add=1)
+        except ops.RateLimited as exc:
+            raise _too_many(exc) from exc
+
+
+def _too_many(exc: ops.RateLimited) -> HTTPException:
+    return HTTPException(429, str(exc),
+                         headers={"Retry-After": str(max(1, round(exc.retry_after_s)))})
 
 
 def _existing(state: ServiceState, job_id: str, user: str) -> JobSummary | None:
@@ -181,10 +193,13 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
                                  owner=user, frames=frames, config=config.to_dict(),
                                  name=name, source=source, ground_truth=gt,
                                  max_active=state.settings.max_active_jobs_per_user,
-                                 max_stored=state.settings.max_stored_jobs_per_user)
+                                 max_stored=state.settings.max_stored_jobs_per_user,
+                                 max_per_minute=state.settings.max_submits_per_minute)
             break
         except ops.QuotaExceeded as exc:
             raise HTTPException(409, str(exc)) from exc
+        except ops.RateLimited as exc:
+            raise _too_many(exc) from exc
         except ops.JobIdTaken:  # a concurrent retry of this submission won the id
             existing = _existing(state, job_id, user)
             if existing is not None:
@@ -241,7 +256,8 @@ async def create_job(
     with state.store.scratch() as tmp:
         try:
             paths = await save_uploads(files, tmp, state.settings.max_upload_bytes)
-            loaded = await run_in_threadpool(load_frames, paths, state.settings)
+            loaded = await run_in_threadpool(state.parser.run, load_frames, paths,
+                                             state.settings)
             frames = loaded.frames
             gt = None
             if loaded.gt_vertices is not None:
@@ -253,9 +269,9 @@ async def create_job(
                 gt_dir.mkdir()
                 (gt_path,) = await save_uploads([ground_truth], gt_dir,
                                                 state.settings.max_upload_bytes)
-                gt = await run_in_threadpool(load_ground_truth, gt_path, len(frames),
-                                             state.settings)
-        except UploadTooLarge as exc:
+                gt = await run_in_threadpool(state.parser.run, load_ground_truth, gt_path,
+                                             len(frames), state.settings)
+        except (UploadTooLarge, ParseOutOfMemory) as exc:
             raise HTTPException(413, str(exc)) from exc
         except SequenceError as exc:
             raise HTTPException(400, str(exc)) from exc
@@ -551,7 +567,8 @@ def info(state: State, request: Request) -> Info:
         limits={"max_upload_bytes": s.max_upload_bytes, "max_frames": s.max_frames,
                 "max_points": s.max_points, "max_iterations": s.max_iterations,
                 "max_active_jobs_per_user": s.max_active_jobs_per_user,
-                "max_stored_jobs_per_user": s.max_stored_jobs_per_user},
+                "max_stored_jobs_per_user": s.max_stored_jobs_per_user,
+                "max_submits_per_minute": s.max_submits_per_minute},
         queue_length=state.queue_length() if known else None,
         workers=state.worker_names() if known else None,
         embedded_worker=(state.embedded_worker is not None) if known else None,

@@ -50,11 +50,23 @@ class Settings(BaseSettings):
         256 * 1024**2, ge=1024, description="what an uploaded ground truth's arrays may "
         "expand to (bytes; it is checked before it is read)")
     max_frames: int = 1000
+    max_total_points: int = Field(
+        50_000_000, ge=100, description="points an upload may hold over all its frames "
+        "(before subsampling; reading stops at the frame that passes it)")
+    parse_workers: int = Field(
+        2, ge=1, le=64, description="uploads read at once, each in a child process of "
+        "its own (further ones wait)")
+    parse_memory_bytes: int = Field(
+        3 * 1024**3, ge=256 * 1024**2, description="address space a child reading an "
+        "upload may use (bytes; past it the upload gets a 413)")
     max_points: int = 1_000_000
     max_iterations: int = 1_000_000
     max_active_jobs_per_user: int = 100
     max_stored_jobs_per_user: int = Field(
         1000, ge=1, description="jobs a user may keep, finished ones included")
+    max_submits_per_minute: int = Field(
+        30, ge=1, description="jobs a user may submit in any 60 seconds (HTTP 429 beyond, "
+        "with Retry-After)")
     max_job_s: float = Field(
         24 * 3600.0, ge=0, description="wall-clock seconds a job may run over all its "
         "attempts before it fails (0: no limit)")

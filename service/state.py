@@ -14,6 +14,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from service.auth import Authenticator
 from service.db import CorrespondenceMap, Database, Job, JobStatus
+from service.parsing import UploadParser
 from service.queue import JobQueue
 from service.settings import Settings
 from service.store import ArtifactStore
@@ -30,6 +31,7 @@ class ServiceState:
         self.queue = JobQueue(settings)
         self.auth = Authenticator(settings.auth_enabled(host), settings.token_map(), self.db)
         self.embedded_worker: Any = None  # set by `tcsr serve` when it runs one
+        self.parser = UploadParser(settings.parse_workers, settings.parse_memory_bytes)
         self._cache: OrderedDict[str, dict[str, Any]] = OrderedDict()
         self._lock = threading.Lock()
 

@@ -8,7 +8,9 @@ Layout under the root:
     tmp/                               partial writes and uploads being validated
 
 Every write goes to a temporary file in the same file system, is fsynced and then
-renamed into place, so a crash never leaves a half-written file under its name.
+renamed into place, so a crash never leaves a half-written file under its name;
+the rename runs inside the caller's write guard (solver.files), which is how a
+worker whose lease on the job was taken over is kept from writing.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
+from solver.files import replace
 
 _ID = re.compile(r"^[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
@@ -82,7 +86,7 @@ class ArtifactStore:
                 yield fh
                 fh.flush()
                 os.fsync(fh.fileno())
-            os.replace(tmp, final)
+            replace(tmp, final)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise

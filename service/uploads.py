@@ -1,8 +1,9 @@
 """Turning an upload into a validated sequence, with the service's limits.
 
 Files are written into a scratch folder of the artifact store (streamed, with
-a byte budget) and read with the solver's numpy-only input module; nothing of
-the upload survives a rejection.
+a byte budget) and read with the solver's numpy-only input module, in a
+memory-limited child process (service.parsing runs load_frames and
+load_ground_truth); nothing of the upload survives a rejection.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class UploadTooLarge(Exception):
 def limits_from(settings: Settings) -> SequenceLimits:
     """The sequence limits the service enforces."""
     return SequenceLimits(max_frames=settings.max_frames, max_points=settings.max_points,
+                          max_total_points=settings.max_total_points,
                           max_file_bytes=settings.max_upload_bytes)
 
 

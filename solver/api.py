@@ -27,7 +27,7 @@ from solver.correspondence import (
     surface_points,
 )
 from solver.eta import StepClock
-from solver.files import atomic_write
+from solver.files import atomic_write, remove
 from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
 from solver.quality import QualityReport, QualitySettings, assess, vertex_strain
 from solver.reconstruction import Reconstruction
@@ -264,7 +264,7 @@ class _Attempts:
         assert self.best is not None
         self.best.trainer.save(self.best_path)
         atomic_write(self.ledger, lambda tmp: tmp.write_text(json.dumps(self.log)))
-        self.checkpoint.unlink(missing_ok=True)
+        remove(self.checkpoint)
         self.current += 1
 
     def finish(self) -> None:
@@ -272,8 +272,8 @@ class _Attempts:
         assert self.best is not None
         if self.best.index != self.current:
             self.best.trainer.save(self.checkpoint)
-        self.ledger.unlink(missing_ok=True)
-        self.best_path.unlink(missing_ok=True)
+        remove(self.ledger)
+        remove(self.best_path)
 
 
 def run_reconstruction(

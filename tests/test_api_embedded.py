@@ -395,3 +395,21 @@ def test_openapi_documents_the_routes(server) -> None:
         assert p in paths, p
 
 
+
+
+def test_users_take_turns_in_the_queue(server, alice, tmp_path) -> None:
+    """Alice queues three jobs, then Bob one, on the one embedded worker: Bob's job
+    runs first or second (first when the worker was still busy with an earlier
+    job when all four were queued, as Bob was never served), not fourth; Alice's
+    run in the order she queued them (service.jobs.fair_order)."""
+    points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
+    params = {**TINY, "iterations": 40, "refine_iterations": 0}
+    with Client(server.url, TOKENS["bob"], retries=2) as bob:
+        mine = [alice.submit(points, params=params, name=f"a{k}")["id"] for k in range(3)]
+        theirs = bob.submit(points, params=params, name="b0")["id"]
+        done = {jid: alice.wait(jid, timeout=240) for jid in mine}
+        done[theirs] = bob.wait(theirs, timeout=240)
+    assert all(j["status"] == "succeeded" for j in done.values()), done
+    started = sorted(done, key=lambda jid: done[jid]["timings"]["started_at"])
+    assert started.index(theirs) <= 1, started
+    assert [jid for jid in started if jid != theirs] == mine

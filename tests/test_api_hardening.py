@@ -299,3 +299,54 @@ def test_a_user_keeps_at_most_the_stored_job_quota(tmp_path) -> None:
         assert submit().status_code == 201
     finally:
         srv.stop()
+
+
+def test_submissions_are_rate_limited_per_user(tmp_path) -> None:
+    """TCSR_MAX_SUBMITS_PER_MINUTE=3: six submissions of Alice's at once give three
+    jobs and three 429s that say when to retry; Bob, another user, is not held back."""
+    srv = Server(tmp_path / "data", base_env(
+        TCSR_AUTH="on", TCSR_TOKENS=",".join(f"{u}:{t}" for u, t in TOKENS.items()),
+        TCSR_MAX_SUBMITS_PER_MINUTE="3"), no_worker=True)
+    try:
+        data = _upload(3, 300)
+
+        def submit(user: str) -> httpx.Response:
+            return httpx.post(f"{srv.url}/api/v1/jobs", timeout=60,
+                              headers={"Authorization": f"Bearer {TOKENS[user]}"},
+                              files={"files": ("seq.npz", data)})
+
+        with ThreadPoolExecutor(6) as pool:
+            answers = list(pool.map(submit, ["alice"] * 6))
+        assert sorted(r.status_code for r in answers) == [201] * 3 + [429] * 3
+        for refused in (r for r in answers if r.status_code == 429):
+            assert "in the last minute" in refused.json()["detail"]
+            assert 1 <= int(refused.headers["retry-after"]) <= 60
+        assert submit("bob").status_code == 201
+        assert submit("alice").status_code == 429
+    finally:
+        srv.stop()
+
+
+def test_an_upload_that_outgrows_the_parse_memory_gets_a_413(tmp_path) -> None:
+    """Uploads are read in a memory-limited child (TCSR_PARSE_MEMORY_BYTES, here
+    400 MiB): a sequence of 24 frames of a million points (288 MB of arrays in a
+    small upload) is refused with a 413 that names the limit; the API's own
+    peak memory does not move, and the next upload is read by a fresh child."""
+    srv = Server(tmp_path / "data", base_env(
+        TCSR_AUTH="on", TCSR_TOKENS=f"alice:{TOKENS['alice']}",
+        TCSR_PARSE_MEMORY_BYTES=str(400 * 1024**2)), no_worker=True)
+    try:
+        rng = np.random.default_rng(0)
+        big = io.BytesIO()
+        np.savez_compressed(big, points=rng.integers(0, 2, (24, 1_000_000, 3)).astype(np.float32))
+        assert len(big.getvalue()) < 40 * 1024**2
+        before = _peak_rss_mb(srv.proc.pid)
+        r = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=120,
+                       files={"files": ("big.npz", big.getvalue())})
+        assert r.status_code == 413 and "TCSR_PARSE_MEMORY_BYTES" in r.json()["detail"], r.text
+        assert _peak_rss_mb(srv.proc.pid) - before < 60
+        small = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
+                           files={"files": ("seq.npz", _upload(3, 300))})
+        assert small.status_code == 201, small.text
+    finally:
+        srv.stop()

@@ -346,6 +346,51 @@ def test_zip_bomb_rejected_before_decompressing():
     assert "expands to more than 5000 bytes" in msg
 
 
+def test_small_zip_members_get_the_ratio_check_too():
+    """A member of 512 KiB that compresses 500:1 is refused like a big one: many such
+    members would otherwise expand far past what their archive's size suggests."""
+    small = _zip(_frames_zip(**{"seq/f9.npy": b"\0" * (512 << 10)}))
+    msg = _err(load_sequence_from_files, [("small.zip", small)])
+    assert "compression ratio" in msg and "f9.npy" in msg
+
+
+def test_reading_stops_at_the_frame_past_the_total_point_limit(tmp_path):
+    """max_total_points counts every frame's points before subsampling: the loaders
+    stop at the frame that passes it (a folder, a zip), naming it."""
+    frames = rand_frames(5, 300)
+    for k, f in enumerate(frames):
+        write_frame(tmp_path / f"f{k}.npy", f)
+    limits = SequenceLimits(max_total_points=1000)
+    assert "frame 3 (f3.npy)" in _err(load_sequence, tmp_path, limits=limits)
+    data = _zip({f"seq/f{k}.npy": _npy(f) for k, f in enumerate(frames)})
+    msg = _err(load_sequence_from_files, [("seq.zip", data)], limits=limits)
+    assert "1,200 points" in msg and "1,000 are allowed" in msg
+    assert len(load_sequence(tmp_path, limits=SequenceLimits(max_total_points=1500))) == 5
+
+
+def test_ply_triangles_and_mixed_polygons_read_alike_from_disk_and_bytes(tmp_path):
+    """A binary triangle PLY on disk is memory-mapped (faces as one array); one with a
+    quad among its triangles, or the same bytes from a zip, take plyfile's general
+    reader: the same fan triangles, in the polygons' order."""
+    from plyfile import PlyData, PlyElement
+
+    from solver.sequence.formats import read_ply
+
+    vert = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1)],
+                    dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    for polys, triangles in (([[0, 1, 2], [0, 2, 4]], [[0, 1, 2], [0, 2, 4]]),
+                             ([[0, 1, 4], [0, 1, 2, 3], [1, 2, 4]],
+                              [[0, 1, 4], [0, 1, 2], [0, 2, 3], [1, 2, 4]])):
+        face = np.empty(len(polys), dtype=[("vertex_indices", "O")])
+        for k, p in enumerate(polys):
+            face[k] = (np.array(p, dtype=np.int32),)
+        path = tmp_path / "m.ply"
+        PlyData([PlyElement.describe(vert, "vertex"), PlyElement.describe(face, "face")]
+                ).write(str(path))
+        for src in (path, path.read_bytes()):
+            assert read_ply("m.ply", src).faces.tolist() == triangles
+
+
 def test_zip_with_lying_size_rejected():
     members = _frames_zip()
     data = bytearray(_zip(members))

@@ -146,7 +146,7 @@ def test_concurrent_migrations_on_postgresql() -> None:
         from service.db.session import MIGRATIONS
 
         assert version == [(ScriptDirectory(str(MIGRATIONS)).get_current_head(),)]
-        assert version == [("0003",)]  # jobs.crashes
+        assert version == [("0004",)]  # jobs.lease
     finally:
         with psycopg.connect(admin, autocommit=True) as c:
             c.execute(f"DROP SCHEMA {schema} CASCADE")

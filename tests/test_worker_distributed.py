@@ -195,3 +195,66 @@ def test_a_lost_message_is_sent_again(cluster) -> None:
         assert c.job(jid)["status"] == "queued"
         cluster["start_worker"]("w7")
         assert c.wait(jid, timeout=180)["status"] == "succeeded"
+
+
+def _snapshot(folder) -> dict[str, tuple[int, int, int]]:
+    """Every file under folder: (inode, size, mtime in ns); a rename or a write shows."""
+    return {str(p.relative_to(folder)): (p.stat().st_ino, p.stat().st_size, p.stat().st_mtime_ns)
+            for p in folder.rglob("*") if p.is_file()}
+
+
+def test_a_run_whose_lease_was_taken_over_never_writes_again(cluster) -> None:
+    """A worker freezes (SIGSTOP: a long GC pause, a swapped-out process) until its
+    heartbeat goes stale; the reaper sends the job again and another claim takes the
+    lease (here the test, claiming and beating as a worker does, so that nothing
+    else writes). Thawed, the first run finds its fencing token gone: it stops with
+    'lost', and neither the row, nor the loss history, nor any file of the job's
+    folder changes."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from service.db import Database
+    from service.jobs import claim_next, hold_lease
+
+    cluster["stop_workers"]()
+    w = cluster["start_worker"]("f1")
+    db = Database(pg_url(cluster["schema"]))
+    stop_beating = threading.Event()
+    with Client(cluster["api"].url) as c:
+        wait_for(lambda: "f1@test" in c.info()["workers"], 60, "worker f1")
+        jid = c.submit_sample("cylinder", params={**TINY, "iterations": 100_000,
+                                                  "checkpoint_every_s": 0.3},
+                              sample_options={"n_frames": 3, "n_points": 300})["id"]
+        folder = cluster["root"] / "shared" / "jobs" / jid
+        wait_iterating(c, jid, 60, also=(folder / "run" / "checkpoint.pt").exists)
+        first_lease = c.job(jid)
+        os.kill(w.proc.pid, signal.SIGSTOP)
+        try:
+            wait_for(lambda: c.job(jid)["status"] == "queued", 30, "the frozen run requeued")
+            taken = claim_next(db, jid, "holder@test", stale_after_s=4)
+            assert taken is not None and taken.id == jid and taken.worker == "holder@test"
+
+            def beat() -> None:  # the new holder's heartbeat, as a worker beats
+                while not stop_beating.wait(1.0):
+                    with db.session() as s:
+                        assert hold_lease(s, jid, taken.lease) is not None
+
+            threading.Thread(target=beat, daemon=True).start()
+            before_files = _snapshot(folder)
+            before = c.job(jid)
+            assert before["worker"] == "holder@test" and before["attempts"] == 2
+        finally:
+            os.kill(w.proc.pid, signal.SIGCONT)
+        wait_for(lambda: f"job {jid}: lost" in w.output(), 30, "the thawed run stopping")
+        time.sleep(1.5)
+        after = c.job(jid)
+        for key in ("worker", "iteration", "progress", "stage", "attempts", "losses"):
+            assert after[key] == before[key], (key, before[key], after[key])
+        assert len(after["loss_history"]) == len(before["loss_history"])
+        assert after["iteration"] >= first_lease["iteration"]
+        assert _snapshot(folder) == before_files, "the fenced-out run changed the job's files"
+        stop_beating.set()
+        c.delete(jid)
+    db.dispose()

@@ -1,6 +1,10 @@
 """The Celery task `tcsr.run_job`: a thin wrapper that runs the solver on one job.
 
-It claims the job row (so a redelivered or duplicated message does no harm),
+A message is a ticket to run one queued job: the worker claims the fairest
+one (service.jobs.claim_next; the message's own unless another user's turn
+comes first), with a lease whose fencing token every later write checks (the
+row's progress, the checkpoints, the assets), so a redelivered or duplicated
+message does no harm and a run whose job was taken over writes nothing more. It
 runs `solver.api.run_reconstruction` with callbacks that write progress to the
 row (at most every `progress_every_s`) and check the cancel flag, beats a
 heartbeat, resumes from the run folder's checkpoint when there is one, then
@@ -14,7 +18,8 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -25,7 +30,6 @@ from celery.signals import worker_shutting_down
 from sqlalchemy import delete
 
 from service.db import (
-    TERMINAL,
     CorrespondenceMap,
     Database,
     Job,
@@ -33,9 +37,11 @@ from service.db import (
     LossRecord,
     Metric,
 )
+from service.jobs import claim_next, hold_lease
 from service.queue import RUN_JOB, latest_app
 from service.settings import Settings, get_settings
 from service.store import ArtifactStore
+from solver.files import guarded_writes
 
 log = logging.getLogger("tcsr.worker")
 COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "quality.npz",
@@ -97,35 +103,35 @@ class JobRunner:
         self._pending: Any = None
         self._beat_stop = threading.Event()
         self._clock: float | None = None  # time.monotonic() when this attempt began
+        self.lease = -1  # the fencing token this run claimed (service.jobs.claim_next)
 
     # ---------------------------------------------------------------- claiming
     def claim(self) -> Job | None:
-        """Take the job if it is ours to run; None for a duplicate or a finished job."""
+        """Take a lease on the fairest job to run now (service.jobs.claim_next: usually
+        the message's own; another user's where fairness says so); None when there is
+        nothing to run (a duplicate message, a finished or canceled job)."""
+        self._cancel_if_asked()
+        job = claim_next(self.ctx.db, self.job_id, self.me, self.ctx.settings.stale_after_s)
+        if job is None:
+            log.info("job %s: nothing to run (running elsewhere, finished or canceled)",
+                     self.job_id)
+            return None
+        if job.id != self.job_id:
+            log.info("message of job %s runs job %s (its owner's turn)", self.job_id, job.id)
+        self.job_id, self.lease = job.id, job.lease
+        self._ran_before_s = float(job.elapsed_s or 0.0)
+        self._clock = time.monotonic()
+        return job
+
+    def _cancel_if_asked(self) -> None:
+        """A job whose worker died after a cancel was asked: canceled, not run again."""
         stale = now() - timedelta(seconds=self.ctx.settings.stale_after_s)
         with self.ctx.db.session() as s:
             job = s.get(Job, self.job_id, with_for_update=True)
-            if job is None:
-                log.info("job %s: gone, nothing to do", self.job_id)
-                return None
-            if job.status in TERMINAL:
-                log.info("job %s: already %s, message ignored", self.job_id, job.status.value)
-                return None
-            if job.status == JobStatus.running and job.heartbeat_at and job.heartbeat_at > stale:
-                log.info("job %s: running on %s, duplicate ignored", self.job_id, job.worker)
-                return None
-            if job.cancel_requested:
+            if (job is not None and job.cancel_requested and job.status == JobStatus.running
+                    and job.heartbeat_at is not None and job.heartbeat_at < stale):
                 job.status, job.stage, job.finished_at = JobStatus.canceled, "canceled", now()
-                return None
-            job.status = JobStatus.running
-            job.stage = "starting" if job.attempts == 0 else "resuming"
-            job.worker = self.me
-            job.attempts += 1
-            job.heartbeat_at = now()
-            job.started_at = job.started_at or now()
-            job.error = None
-            self._ran_before_s = float(job.elapsed_s or 0.0)
-            self._clock = time.monotonic()
-            return job
+                job.lease += 1
 
     def _ran_s(self) -> float:
         """Seconds this attempt has run so far (0 before the claim)."""
@@ -138,10 +144,19 @@ class JobRunner:
 
     # ---------------------------------------------------------------- callbacks
     def _own(self, s) -> Job:
-        job = s.get(Job, self.job_id, with_for_update=True)
-        if job is None or job.worker != self.me:
+        """The job in session s while this run still holds its lease (LostJob if not)."""
+        job = hold_lease(s, self.job_id, self.lease)
+        if job is None:
             raise LostJob(self.job_id)
         return job
+
+    @contextmanager
+    def fenced(self) -> Iterator[None]:
+        """The write guard of this run's files (solver.files): the rename happens in
+        the transaction that checked the lease, or not at all (LostJob)."""
+        with self.ctx.db.session() as s:
+            self._own(s)
+            yield
 
     def progress(self, p: Any) -> None:
         """Progress callback of the solver (solver.api.Progress)."""
@@ -204,7 +219,7 @@ class JobRunner:
         self._last_check = time.monotonic()
         with self.ctx.db.session() as s:
             job = s.get(Job, self.job_id)
-            if job is None or job.worker != self.me:
+            if job is None or job.lease != self.lease:
                 self._stop_reason = "lost"
             elif job.cancel_requested:
                 self._stop_reason = "canceled"
@@ -255,15 +270,16 @@ class JobRunner:
         try:
             frames = store.load_frames(self.job_id)
             config = SolverConfig.from_dict(job.config)
-            report = run_reconstruction(
-                frames, config, outdir, progress=self.progress, should_stop=self.should_stop,
-                resume=True, device=self.ctx.settings.device)
-            self.flush()
-            if self._stop_reason == "lost":
-                return "lost"
-            self._set_stage("writing assets")
-            surface = has_surface(config.method)
-            self.write_assets(outdir, surface=surface)
+            with guarded_writes(self.fenced):
+                report = run_reconstruction(
+                    frames, config, outdir, progress=self.progress,
+                    should_stop=self.should_stop, resume=True, device=self.ctx.settings.device)
+                self.flush()
+                if self._stop_reason == "lost":
+                    return "lost"
+                self._set_stage("writing assets")
+                surface = has_surface(config.method)
+                self.write_assets(outdir, surface=surface)
             metrics = self.metrics(outdir, surface=surface) if job.has_ground_truth else {}
             return self.finish(report, metrics)
         except Cancelled:
@@ -298,6 +314,7 @@ class JobRunner:
             with self.ctx.db.session() as s:
                 job = self._own(s)
                 job.status, job.stage, job.worker = JobStatus.queued, "interrupted", None
+                job.lease += 1  # given back: this run writes nothing more
                 job.queued_at = now()
                 self._record_elapsed(job)
             if self.requeue is not None:
@@ -402,11 +419,11 @@ def run_job(self, job_id: str) -> str:
     ctx = context(self.app)
     app = latest_app() or self.app
 
-    def requeue() -> None:
-        app.send_task(RUN_JOB, args=[job_id], queue=ctx.settings.queue)
-
-    result = JobRunner(ctx, job_id, self.request.hostname or "worker", requeue).run()
-    log.info("job %s: %s", job_id, result)
+    runner = JobRunner(ctx, job_id, self.request.hostname or "worker",
+                       lambda: app.send_task(RUN_JOB, args=[runner.job_id],
+                                             queue=ctx.settings.queue))
+    result = runner.run()
+    log.info("job %s: %s", runner.job_id, result)
     return result
 
 

@@ -99,6 +99,10 @@ class Job(Base):
     # the job fails instead of going back to the queue (service.jobs).
     crashes: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     worker: Mapped[str | None] = mapped_column(String(256), nullable=True)
+    # The fencing token of the job's lease: every claim and every takeover (a stale
+    # or lost worker's job sent again) adds one; a run writes only while the row
+    # still holds the token it claimed (worker.tasks).
+    lease: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     device: Mapped[str | None] = mapped_column(String(64), nullable=True)
     # The result's quality report (solver.quality): verdict, reasons, weak frames.
     quality: Mapped[dict | None] = mapped_column(JSON, nullable=True)

@@ -2,9 +2,9 @@
 
 Every member name is checked (no absolute paths, drive letters or `..`), the
 member count, the total declared uncompressed size and each member's
-compression ratio are capped from the central directory BEFORE any member is
-decompressed, and members are decompressed into memory one at a time with the
-declared size enforced. Hidden and system files (`__MACOSX/`, `.DS_Store`,
+compression ratio (whatever its size) are capped from the central directory
+BEFORE any member is decompressed, and members are decompressed into memory
+one at a time with the declared size enforced. Hidden and system files (`__MACOSX/`, `.DS_Store`,
 `Thumbs.db`, names starting with a dot) are skipped.
 """
 
@@ -20,7 +20,6 @@ from solver.sequence.validate import SequenceError, SequenceLimits
 
 SYSTEM_NAMES = {"__macosx", ".ds_store", "thumbs.db", "desktop.ini", "icon\r"}
 _DRIVE = re.compile(r"^[a-zA-Z]:")
-_SMALL_MEMBER = 1 << 20  # members below 1 MiB are exempt from the ratio check
 
 
 def is_ignored(name: str) -> bool:
@@ -75,7 +74,7 @@ def checked_members(
                 f"{limits.max_file_bytes} are allowed per file"
             )
         ratio = info.file_size / max(info.compress_size, 1)
-        if info.file_size > _SMALL_MEMBER and ratio > limits.zip_max_ratio:
+        if ratio > limits.zip_max_ratio:
             raise SequenceError(
                 f"{source}: member {info.filename!r} has a compression ratio of {ratio:.0f}:1 "
                 f"(at most {limits.zip_max_ratio:.0f}:1 allowed); refused (zip bomb?)"

@@ -60,31 +60,54 @@ def _xyz_columns(arr: np.ndarray, name: str) -> np.ndarray:
 
 
 def _triangulate(polys: object, name: str) -> np.ndarray:
-    """Faces as polygons (list of index lists, or an (F, k) array) -> triangles (F', 3)."""
-    arr = np.asarray(polys) if not isinstance(polys, list) else None
+    """Faces as polygons (an (F, k) array, or a sequence of index arrays of any
+    lengths, as plyfile gives) -> fan triangles (F', 3) int64, in the polygons'
+    order. Vectorised by polygon size: no Python object per triangle."""
+    arr = polys if isinstance(polys, np.ndarray) else None
     if arr is not None and arr.dtype != object and arr.ndim == 2:
-        if arr.shape[1] < 3:
-            raise SequenceError(f"{name}: faces with fewer than 3 vertices")
-        polys_list = arr
+        lengths = np.full(len(arr), arr.shape[1], dtype=np.int64)
+        flat = arr.reshape(-1)
     else:
-        polys_list = [np.asarray(p) for p in polys]  # type: ignore[union-attr]
-    tris: list[list[int]] = []
-    for p in polys_list:
-        if len(p) < 3:
-            raise SequenceError(f"{name}: a face with {len(p)} vertices (needs at least 3)")
-        tris.extend([int(p[0]), int(p[i]), int(p[i + 1])] for i in range(1, len(p) - 1))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+        items = list(polys) if not isinstance(polys, np.ndarray) else polys
+        lengths = np.fromiter((len(p) for p in items), dtype=np.int64, count=len(items))
+        flat = np.concatenate([np.asarray(p).reshape(-1) for p in items]) if len(items) else (
+            np.zeros(0, dtype=np.int64))
+    if len(lengths) and lengths.min() < 3:
+        k = int(np.argmin(lengths))
+        raise SequenceError(f"{name}: a face with {lengths[k]} vertices (needs at least 3)")
+    if not np.issubdtype(flat.dtype, np.integer):
+        raise SequenceError(f"{name}: face vertex indices must be integers, got {flat.dtype}")
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    first_tri = np.concatenate([[0], np.cumsum(lengths - 2)[:-1]]).astype(np.int64)
+    tris = np.empty((int((lengths - 2).sum()), 3), dtype=np.int64)
+    for size in np.unique(lengths):  # polygons of one size at a time
+        sel = np.flatnonzero(lengths == size)
+        corners = flat[starts[sel, None] + np.arange(size)]  # (n, size)
+        for i in range(1, int(size) - 1):  # triangle i of each fan: (0, i, i + 1)
+            tris[first_tri[sel] + i - 1] = corners[:, [0, i, i + 1]]
+    return tris
 
 
 def read_ply(name: str, src: Source) -> RawFrame:
     """PLY (ASCII or binary): the `vertex` element's x, y, z; faces if present."""
-    from plyfile import PlyData
+    from plyfile import PlyData, PlyElementParseError
 
-    with _as_file(src) as f:
-        try:
-            ply = PlyData.read(f)
-        except Exception as exc:  # plyfile raises several types for malformed files
-            raise SequenceError(f"{name}: not a readable PLY file ({exc})") from exc
+    # Triangles first: a binary file on disk is then memory-mapped with its faces as
+    # one (F, 3) array (plyfile checks every length); otherwise, or where a face is
+    # not a triangle, plyfile's general reader (one small array a face).
+    triangles = {"face": {"vertex_indices": 3, "vertex_index": 3}}
+    ply = None
+    for known in (triangles, {}):
+        with _as_file(src) as f:
+            try:
+                ply = PlyData.read(f, known_list_len=known)
+                break
+            except PlyElementParseError as exc:
+                if known and "unexpected list length" in str(exc):
+                    continue
+                raise SequenceError(f"{name}: not a readable PLY file ({exc})") from exc
+            except Exception as exc:  # plyfile raises several types for malformed files
+                raise SequenceError(f"{name}: not a readable PLY file ({exc})") from exc
     names = [e.name for e in ply.elements]
     if "vertex" not in names:
         raise SequenceError(f"{name}: PLY file has no 'vertex' element (has {names})")
@@ -99,7 +122,7 @@ def read_ply(name: str, src: Source) -> RawFrame:
         key = next((k for k in ("vertex_indices", "vertex_index") if k in fdata.dtype.names), None)
         if key is None:
             raise SequenceError(f"{name}: PLY faces lack 'vertex_indices'")
-        faces = _triangulate(list(fdata[key]), name)
+        faces = _triangulate(fdata[key], name)
     return RawFrame(vertices, faces)
 
 

@@ -27,7 +27,12 @@ from solver.sequence.formats import (
     read_frame,
 )
 from solver.sequence.meshes import check_mesh, sample_mesh_sequence, sample_surface
-from solver.sequence.validate import SequenceError, SequenceLimits, validate_frames
+from solver.sequence.validate import (
+    SequenceError,
+    SequenceLimits,
+    check_total_points,
+    validate_frames,
+)
 
 SEQUENCE_FORMATS = {".zip": "zip", ".npz": "npz", ".npy": "npy"}
 MESH_MODES = ("surface", "vertices")
@@ -248,12 +253,17 @@ def _check_size(name: str, src: Source, limits: SequenceLimits) -> None:
 
 
 def _read_entries(
-    entries: list[tuple[str, object]], limits: SequenceLimits
+    entries: list[tuple[str, object]], limits: SequenceLimits, source: str = "input"
 ) -> list[tuple[str, RawFrame]]:
+    """Read every frame file; stops at the frame whose points pass max_total_points."""
     raw = []
+    total = 0
     for name, src in entries:
         _check_size(name, src, limits)  # type: ignore[arg-type]
-        raw.append((name, read_frame(name, src)))  # type: ignore[arg-type]
+        frame = read_frame(name, src)  # type: ignore[arg-type]
+        total += len(frame.vertices)
+        check_total_points(total, len(raw), limits, source, [n for n, _ in entries])
+        raw.append((name, frame))
     return raw
 
 
@@ -271,7 +281,7 @@ def load_folder(path: Path, limits: SequenceLimits, options: LoadOptions) -> Loa
         if p.is_file():
             entries.append((rel, p))
     entries, fmt = _frame_entries(entries, source, limits, options, notes)
-    return _from_raw(_read_entries(entries, limits), source, fmt, limits, options, notes)
+    return _from_raw(_read_entries(entries, limits, source), source, fmt, limits, options, notes)
 
 
 def load_zip(
@@ -285,9 +295,12 @@ def load_zip(
         entries, fmt = _frame_entries([(n, i) for n, i in members], source, limits, options, notes)
         wanted = {n for n, _ in entries}
         parsed = {}  # decompress and parse one member at a time; only the points are kept
+        total = 0
         for rel, data in iter_members(zf, limits, source):
             if rel in wanted:
                 parsed[rel] = read_frame(rel, data)
+                total += len(parsed[rel].vertices)
+                check_total_points(total, len(parsed) - 1, limits, source, list(parsed))
     raw = [(n, parsed[n]) for n, _ in entries]
     return _from_raw(raw, source, f"zip/{fmt}", limits, options, notes)
 
@@ -470,4 +483,4 @@ def load_sequence_from_files(
             raise SequenceError(f"{source}: {seq[0]} holds a whole sequence; upload it on its own")
     notes: list[str] = []
     entries, fmt = _frame_entries(list(norm), source, limits, options, notes)
-    return _from_raw(_read_entries(entries, limits), source, fmt, limits, options, notes)
+    return _from_raw(_read_entries(entries, limits, source), source, fmt, limits, options, notes)

@@ -21,15 +21,18 @@ class SequenceError(ValueError):
 class SequenceLimits:
     """Bounds a sequence must respect; the service sets them from its settings.
 
-    Point counts are per frame. Frames with more than `working_points` points are
-    subsampled (uniformly at random, reported in the notes) by the loaders, not
-    rejected; frames above `max_points` are rejected.
+    Point counts are per frame, except `max_total_points` (over all frames, before
+    subsampling: the loaders stop reading at the frame that passes it). Frames
+    with more than `working_points` points are subsampled (uniformly at random,
+    reported in the notes) by the loaders, not rejected; frames above
+    `max_points` are rejected.
     """
 
     min_frames: int = 2
     max_frames: int = 1000
     min_points: int = 100
     max_points: int = 1_000_000
+    max_total_points: int = 50_000_000
     working_points: int = 10_000
     allow_mixed_sizes: bool = True
     zip_max_members: int = 2000
@@ -43,6 +46,7 @@ class SequenceLimits:
             "max_frames",
             "min_points",
             "max_points",
+            "max_total_points",
             "working_points",
             "zip_max_members",
             "zip_max_uncompressed_bytes",
@@ -122,6 +126,16 @@ def validate_frame(
     return out
 
 
+def check_total_points(total: int, k: int, limits: SequenceLimits, source: str,
+                       names: Sequence[str] | None = None) -> None:
+    """SequenceError when `total` points (frames 0..k) exceed limits.max_total_points."""
+    if total > limits.max_total_points:
+        raise SequenceError(
+            f"{frame_label(k, names, source)}: the frames up to this one hold {total:,} points; "
+            f"at most {limits.max_total_points:,} are allowed over the whole sequence"
+        )
+
+
 def validate_frames(
     frames: Sequence[object] | np.ndarray,
     limits: SequenceLimits | None = None,
@@ -156,6 +170,7 @@ def validate_frames(
             f"{source}: too many frames ({t}; at most {limits.max_frames} are allowed)"
         )
     out = [validate_frame(f, k, limits, source, names) for k, f in enumerate(frames)]
+    check_total_points(sum(len(f) for f in out), len(out) - 1, limits, source, names)
     if not limits.allow_mixed_sizes:
         sizes = [len(f) for f in out]
         if len(set(sizes)) > 1:
