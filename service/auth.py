@@ -67,10 +67,23 @@ class Authenticator:
         user = self.user_for(token)
         return (user, None) if user is not None else (None, "unknown API token")
 
-    def __call__(self, request: Request) -> str:
+    def known_user(self, request: Request) -> str | None:
+        """The request's user where no database lookup is needed (auth off, AuthFirst
+        already resolved it, a token of TCSR_TOKENS); None otherwise."""
         if not self.enabled:
             return LOCAL_USER
         known = request.scope.get("state", {}).get(RESOLVED_USER)  # AuthFirst's lookup
+        if known is not None:
+            return known
+        scheme, _, token = request.headers.get("authorization", "").partition(" ")
+        token = token.strip() if scheme.lower() == "bearer" else ""
+        for candidate, user in self.tokens.items():
+            if token and hmac.compare_digest(candidate.encode(), token.encode()):
+                return user
+        return None
+
+    def __call__(self, request: Request) -> str:
+        known = self.known_user(request)
         if known is not None:
             return known
         user, reason = self.resolve(request.headers.get("authorization", ""),

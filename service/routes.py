@@ -17,6 +17,7 @@ from sqlalchemy.orm import selectinload
 
 import solver
 from service import jobs as ops
+from service.auth import Authenticator
 from service.db import TERMINAL, Job, JobStatus
 from service.parsing import ParseOutOfMemory
 from service.schemas import (
@@ -53,9 +54,14 @@ router = APIRouter(prefix=PREFIX, responses=ERRORS)
 State = Annotated[ServiceState, Depends(get_state)]
 
 
-def current_user(request: Request) -> str:
-    """The authenticated user of the request (401 when auth is on and no token fits)."""
-    return get_state(request).auth(request)
+async def current_user(request: Request) -> str:
+    """The authenticated user of the request (401 when auth is on and no token fits).
+    Answered on the event loop unless the token must be looked up in the database."""
+    auth: Authenticator = request.app.state.tcsr.auth
+    known = auth.known_user(request)
+    if known is not None:
+        return known
+    return await run_in_threadpool(auth, request)
 
 
 User = Annotated[str, Depends(current_user)]
@@ -337,14 +343,23 @@ def get_job(
                                               "bounding boxes")] = False,
 ) -> Response:
     with state.db.session() as s:
-        loads = [selectinload(Job.loss_records), selectinload(Job.metrics)]
-        if frames:
-            loads.append(selectinload(Job.frames))
-        job = s.scalar(select(Job).where(Job.id == job_id, Job.owner == user).options(*loads))
-        if job is None:
+        # every change of a job (progress, losses, heartbeat, metrics, the end) moves
+        # its updated_at: a poll of an unchanged job is answered from the cache
+        version = s.scalar(select(Job.updated_at).where(Job.id == job_id, Job.owner == user))
+        if version is None:
             raise HTTPException(404, f"no job {job_id!r}")
-        # serialised here once (a returned model would be validated a second time)
-        body = detail(job, state, with_frames=frames).model_dump_json()
+        key = (job_id, frames, version)
+        body = state.job_bodies.get(key)
+        if body is None:
+            loads = [selectinload(Job.loss_records), selectinload(Job.metrics)]
+            if frames:
+                loads.append(selectinload(Job.frames))
+            job = s.scalar(select(Job).where(Job.id == job_id).options(*loads))
+            if job is None:
+                raise HTTPException(404, f"no job {job_id!r}")
+            # serialised here once (a returned model would be validated a second time)
+            body = detail(job, state, with_frames=frames).model_dump_json().encode()
+            state.job_bodies.put(key, body)
         return Response(body, media_type="application/json")
 
 

@@ -21,6 +21,29 @@ from service.store import ArtifactStore
 from service.uploads import limits_from
 
 
+class BodyCache:
+    """A small thread-safe LRU of serialised answers (bytes) by key."""
+
+    def __init__(self, size: int = 256) -> None:
+        self.size = size
+        self._items: OrderedDict[Any, bytes] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Any) -> bytes | None:
+        with self._lock:
+            body = self._items.get(key)
+            if body is not None:
+                self._items.move_to_end(key)
+            return body
+
+    def put(self, key: Any, body: bytes) -> None:
+        with self._lock:
+            self._items[key] = body
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+
 class ServiceState:
     """One service instance: its settings and the objects built from them."""
 
@@ -33,6 +56,7 @@ class ServiceState:
         self.embedded_worker: Any = None  # set by `tcsr serve` when it runs one
         self.parser = UploadParser(settings.parse_workers, settings.parse_memory_bytes)
         self._cache: OrderedDict[str, dict[str, Any]] = OrderedDict()
+        self.job_bodies = BodyCache()  # GET /jobs/{id} by (id, frames, updated_at)
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ assets
@@ -175,6 +199,7 @@ def _nvml_gpus() -> list[str]:
         return []
 
 
-def get_state(request: Request) -> ServiceState:
-    """The ServiceState of the app handling the request (a FastAPI dependency)."""
+async def get_state(request: Request) -> ServiceState:
+    """The ServiceState of the app handling the request (a FastAPI dependency; async,
+    so that it costs no hop to the thread pool)."""
     return request.app.state.tcsr
