@@ -2,14 +2,13 @@
 
 `create_app(settings)` builds one service. Its lifespan migrates the database,
 requeues unfinished jobs when the broker is in-process (it lost them on
-restart), runs the stale-job reaper and, for the embedded default, one Celery
-worker thread in the same process (service.embedded).
+restart), runs the reconciler (service.reconcile) and, for the embedded default,
+one Celery worker thread in the same process (service.embedded).
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from service.auth import AuthFirst
 from service.errors import RequestIds
 from service.limits import BodyLimit
 from service.origin import LoopbackGuard
+from service.reconcile import Reconciler
 from service.routes import router
 from service.settings import Settings
 from service.state import ServiceState
@@ -38,30 +38,6 @@ def _validation_message(exc: RequestValidationError) -> str:
         where = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "query", "path"))
         parts.append(f"{where or 'request'}: {err.get('msg', 'invalid')}")
     return "; ".join(parts) or "invalid request"
-
-
-class Reaper(threading.Thread):
-    """Every `reaper_every_s`, queue again the running jobs whose heartbeat is stale."""
-
-    def __init__(self, state: ServiceState) -> None:
-        super().__init__(name="tcsr-reaper", daemon=True)
-        self.state = state
-        self.stop = threading.Event()
-
-    def run(self) -> None:
-        s = self.state.settings
-        while not self.stop.wait(s.reaper_every_s):
-            try:
-                ids = ops.requeue_stale(self.state.db, self.state.queue, s.stale_after_s,
-                                        s.max_crashes)
-                for job_id in ids:
-                    log.warning("job %s: worker heartbeat stale, requeued", job_id)
-                if not self.state.queue.in_process and s.requeue_lost_after_s:
-                    for job_id in ops.requeue_lost(self.state.db, self.state.queue,
-                                                   s.requeue_lost_after_s):
-                        log.warning("job %s: queued but not in the broker, sent again", job_id)
-            except Exception:
-                log.exception("stale-job reaper failed")
 
 
 def create_app(settings: Settings, *, host: str | None = None,
@@ -83,7 +59,7 @@ def create_app(settings: Settings, *, host: str | None = None,
             worker = EmbeddedWorker(state.queue.app)
             worker.start()
             state.embedded_worker = worker
-        reaper = Reaper(state)
+        reaper = Reconciler(state.db, state.queue, settings)
         reaper.start()
         state.parser.warm()
         try:

@@ -3,6 +3,8 @@
 It is a real Celery WorkController (solo pool, the app's broker, usually
 memory://) consuming the same queue that `tcsr worker` consumes at scale. The
 task module is loaded by name (`include`), so service/ does not import worker/.
+The task runs each job in a child process (worker.child; TCSR_EMBEDDED_JOB_PROCESS),
+so the optimiser never holds the API's GIL.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class EmbeddedWorker:
         settings = getattr(self.app, "tcsr_settings", None)
         if settings is not None:  # one job at a time: it owns every core (solver.threads)
             self.app.tcsr_settings = settings.model_copy(update={"worker_concurrency": 1})
+            self.app.tcsr_job_process = settings.embedded_job_process  # worker.child
         self.app.loader.import_default_modules()
         self.controller = _Controller(
             app=self.app, hostname=self.hostname, pool="solo", concurrency=1,

@@ -261,10 +261,32 @@ def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
     The worker that picks one up resumes from the last checkpoint.
     """
     cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    stale = (Job.status == JobStatus.running, Job.heartbeat_at < cutoff)
     with db.session() as s:
-        stale = list(s.scalars(select(Job).where(
-            Job.status == JobStatus.running, Job.heartbeat_at < cutoff).with_for_update()))
-        ids = [job.id for job in stale if not _crashed(job, max_crashes)]
+        seen = list(s.execute(select(Job.id, Job.lease).where(*stale)).all())
+    ids = []
+    for job_id, lease in seen:  # each taken by one reconciler: the lease moves on
+        with db.session() as s:
+            taken = s.execute(update(Job).where(Job.id == job_id, Job.lease == lease, *stale)
+                              .values(lease=Job.lease + 1)
+                              .execution_options(synchronize_session=False))
+            if taken.rowcount == 1 and not _crashed(s.get(Job, job_id), max_crashes):
+                ids.append(job_id)
+    for job_id in ids:
+        queue.enqueue(job_id)
+    return ids
+
+
+def requeue_crashed(db: Database, queue: JobQueue, worker_prefix: str,
+                    max_crashes: int) -> list[str]:
+    """The running jobs of a worker process known to be dead (its name in jobs.worker
+    starts with `worker_prefix`, e.g. "embedded@host:PID:"): counted as a crash at
+    once (see _crashed), queued again or failed. Returns the ids queued."""
+    with db.session() as s:
+        jobs = list(s.scalars(select(Job).where(
+            Job.status == JobStatus.running,
+            Job.worker.startswith(worker_prefix, autoescape=True)).with_for_update()))
+        ids = [job.id for job in jobs if not _crashed(job, max_crashes)]
     for job_id in ids:
         queue.enqueue(job_id)
     return ids

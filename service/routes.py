@@ -42,12 +42,13 @@ from service.uploads import (
     load_ground_truth,
     save_uploads,
 )
+from solver.budget import estimate
 from solver.config import SolverConfig, effective_iterations, has_surface, make_config
 from solver.sequence import SequenceError
 
 PREFIX = "/api/v1"
 ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 422)
+    code: {"model": ErrorBody} for code in (400, 401, 403, 404, 409, 413, 422, 429, 503, 507)
 }
 router = APIRouter(prefix=PREFIX, responses=ERRORS)
 
@@ -184,6 +185,33 @@ def _already(existing: JobSummary) -> Response:
     return Response(existing.model_dump_json(), status_code=200, media_type="application/json")
 
 
+def _check_budget(state: ServiceState, config: SolverConfig, frames: list[np.ndarray]) -> None:
+    """422 for a job that cannot fit a worker's memory or the time limit (solver.budget)."""
+    budget = estimate(config, len(frames), max(len(f) for f in frames))
+    memory = state.settings.job_memory_bytes()
+    if budget.peak_bytes > memory:
+        part = budget.largest_part()
+        raise HTTPException(
+            422, f"this job would need about {budget.peak_bytes / 2**30:.1f} GiB of memory "
+                 f"(the largest part: {part}, {budget.parts[part] / 2**30:.1f} GiB), above "
+                 f"the {memory / 2**30:.1f} GiB a worker of this server has "
+                 f"(TCSR_WORKER_MEMORY_BYTES); fewer frames or points, or smaller "
+                 f"parameters fit")
+    limit, seconds = state.settings.max_job_s, budget.seconds / state.settings.worker_speed
+    if limit and seconds > limit:
+        raise HTTPException(
+            422, f"this job would run for about {_duration(seconds)} on this server's "
+                 f"workers, above its time limit of {_duration(limit)} (TCSR_MAX_JOB_S); "
+                 f"fewer iterations, frames or smaller parameters fit")
+
+
+def _duration(seconds: float) -> str:
+    """'45 s', '12 min', '3.5 h'."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.0f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
+
+
 def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarray],
              config: SolverConfig, name: str, source: str, gt: dict | None) -> Response:
     # iterations_per_frame raises the steps of long sequences: the limit holds for those too
@@ -193,6 +221,7 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
             422, f"parameter 'iterations_per_frame': {len(frames)} frames x "
                  f"{config.iterations_per_frame} = {steps} iterations, above this server's "
                  f"limit of {state.settings.max_iterations}; lower it or set 'iterations'")
+    _check_budget(state, config, frames)
     for _ in range(2):  # once more if the row that took the id is gone again
         try:
             job = ops.create_job(state.db, state.store, state.queue, job_id=job_id,
@@ -583,7 +612,8 @@ def info(state: State, request: Request) -> Info:
                 "max_points": s.max_points, "max_iterations": s.max_iterations,
                 "max_active_jobs_per_user": s.max_active_jobs_per_user,
                 "max_stored_jobs_per_user": s.max_stored_jobs_per_user,
-                "max_submits_per_minute": s.max_submits_per_minute},
+                "max_submits_per_minute": s.max_submits_per_minute,
+                "max_job_s": int(s.max_job_s), "worker_memory_bytes": s.job_memory_bytes()},
         queue_length=state.queue_length() if known else None,
         workers=state.worker_names() if known else None,
         embedded_worker=(state.embedded_worker is not None) if known else None,

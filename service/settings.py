@@ -9,6 +9,7 @@ TCSR_DATA_DIR on every machine.
 from __future__ import annotations
 
 import ipaddress
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -41,6 +42,12 @@ class Settings(BaseSettings):
     worker_concurrency: int = Field(
         1, ge=1, le=256, description="jobs one `tcsr worker` runs at once (its --concurrency); "
         "the embedded worker runs one")
+    embedded_job_process: bool = Field(
+        True, description="the embedded worker runs its jobs in a child process of "
+        "`tcsr serve` (worker.child), so the optimiser does not share the API's process")
+    embedded_nice: int = Field(
+        10, ge=0, le=19, description="CPU niceness of that child: the API answers first "
+        "when both want the cores")
     solver_threads: int = Field(
         0, ge=0, le=1024, description="CPU threads a job uses; 0: the cores the worker may "
         "run on divided by worker_concurrency (solver.threads)")
@@ -70,6 +77,14 @@ class Settings(BaseSettings):
     max_job_s: float = Field(
         24 * 3600.0, ge=0, description="wall-clock seconds a job may run over all its "
         "attempts before it fails (0: no limit)")
+    worker_memory_bytes: int = Field(
+        0, ge=0, description="memory one job may use on a worker (bytes); 0: this "
+        "machine's (its physical memory, or its cgroup's limit if lower). A job whose "
+        "estimate (solver.budget) is larger is refused at submit")
+    worker_speed: float = Field(
+        1.0, gt=0, le=10_000, description="the workers' speed relative to the 2-core CPU "
+        "that solver.budget's step times come from (a GPU worker: 10 or more); a job "
+        "whose estimated time / speed is above max_job_s is refused at submit")
     max_crashes: int = Field(3, ge=1, description=(
         "runs of one job that may end with their worker gone (killed for memory, "
         "crashed) before the job fails instead of being queued again"))
@@ -89,6 +104,17 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'tcsr.db').resolve()}"
+
+    def job_memory_bytes(self) -> int:
+        """worker_memory_bytes, or (0) what this machine can give one process."""
+        if self.worker_memory_bytes:
+            return self.worker_memory_bytes
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        try:
+            limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        except OSError:
+            limit = "max"
+        return min(physical, int(limit)) if limit.isdigit() else physical
 
     def token_map(self) -> dict[str, str]:
         """token -> user name, parsed from `tokens`; raises ValueError on a bad entry."""

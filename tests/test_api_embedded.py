@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import signal
 import subprocess
 import time
 import zipfile
 from datetime import datetime
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -413,3 +416,38 @@ def test_users_take_turns_in_the_queue(server, alice, tmp_path) -> None:
     started = sorted(done, key=lambda jid: done[jid]["timings"]["started_at"])
     assert started.index(theirs) <= 1, started
     assert [jid for jid in started if jid != theirs] == mine
+
+
+def _job_process(job: dict) -> int:
+    """The pid of the process running `job` (jobs.worker is NAME:PID:THREAD)."""
+    return int(job["worker"].split(":")[-2])
+
+
+def test_jobs_run_in_a_child_process_whose_death_the_service_survives(server, alice) -> None:
+    """The embedded worker runs its jobs in a niced child of `tcsr serve` (worker.child),
+    never in the API's own process. Killing that child, as the kernel's OOM killer
+    would, counts a crash of its job, which a fresh child runs again from its
+    checkpoint; at TCSR_MAX_CRASHES (3) the job fails with the reason. The API
+    answers all along, and the next job runs."""
+    job = alice.submit_sample("cylinder", params={**TINY, "iterations": 100_000},
+                              sample_options={"n_frames": 3, "n_points": 300})
+    pids = []
+    for _ in range(3):
+        running = wait_iterating(
+            alice, job["id"], 5,
+            also=lambda: (j := alice.job(job["id"]))["worker"] is not None
+            and _job_process(j) not in pids)
+        pid = _job_process(running)
+        assert pid != server.proc.pid
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        assert int(stat[1]) == server.proc.pid, "the job process is a child of tcsr serve"
+        assert os.getpriority(os.PRIO_PROCESS, pid) == 10
+        pids.append(pid)
+        os.kill(pid, signal.SIGKILL)
+        assert httpx.get(f"{server.url}/api/v1/health", timeout=5).status_code == 200
+    final = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "failed" and j, 60,
+                     "the job to fail after three crashes")
+    assert "3 times" in final["error"], final["error"]
+    after = alice.submit_sample("sheet", params={**TINY, "iterations": 30},
+                                sample_options={"n_frames": 3, "n_points": 200})
+    assert alice.wait(after["id"], timeout=180)["status"] == "succeeded"

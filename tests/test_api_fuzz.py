@@ -1,6 +1,10 @@
 """Property-based fuzzing of the whole API from its OpenAPI schema (schemathesis):
-no request, valid or not, gets a 5xx. Runs against a real `tcsr serve --no-worker`
-(jobs it manages to create stay queued, so fuzzing costs no optimisation)."""
+no request, valid or not, with a valid token, a wrong one or none, gets a 5xx,
+and every answer conforms to the schema (its status documented, its content
+type and body as declared). Runs against a real `tcsr serve` with its embedded
+worker and one finished job, whose id replaces the fuzzed ids half the time so
+that the result routes (assets, correspondences) are reached too. Submissions
+beyond TCSR_MAX_ITERATIONS are refused, so fuzzed jobs cost no optimisation."""
 
 from __future__ import annotations
 
@@ -8,45 +12,68 @@ import httpx
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
-from test_service_support import TOKENS, Server, base_env
+from hypothesis import strategies as st
+from schemathesis.specs.openapi.checks import (
+    content_type_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
+from test_service_support import TINY, TOKENS, Server, base_env
+
+from service.client import Client
 
 pytestmark = pytest.mark.server
-EXAMPLES = 40  # per operation: 14 operations, well under a minute on 2 cores
+EXAMPLES = 30  # per operation and token: 17 operations x 3, about a minute on 2 cores
 SKIP = {"GET /api/v1/jobs/{job_id}/events"}  # a stream; fuzzed ids answer 404 below
+CHECKS = [status_code_conformance, content_type_conformance, response_schema_conformance]
+TOKEN_CASES = {"valid token": {"Authorization": f"Bearer {TOKENS['alice']}"},
+               "wrong token": {"Authorization": "Bearer not-a-token"}, "no token": {}}
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     env = base_env(TCSR_AUTH="on", TCSR_TOKENS=f"alice:{TOKENS['alice']}",
-                   TCSR_MAX_UPLOAD_BYTES=str(2 * 1024 * 1024))
-    srv = Server(root / "data", env, no_worker=True)
+                   TCSR_MAX_UPLOAD_BYTES=str(2 * 1024 * 1024), TCSR_MAX_ITERATIONS="200",
+                   TCSR_MAX_SUBMITS_PER_MINUTE="10000")
+    srv = Server(root / "data", env)
+    with Client(srv.url, TOKENS["alice"]) as alice:
+        job = alice.submit_sample("sheet", params={**TINY, "iterations": 40},
+                                  sample_options={"n_frames": 3, "n_points": 200})
+        srv.finished = alice.wait(job["id"], timeout=240)
+    assert srv.finished["status"] == "succeeded", srv.finished["error"]
     yield srv
     srv.stop()
 
 
-def fuzz(op, url: str, headers: dict, statuses: list[int], failures: list[str]):
-    """A hypothesis test of one operation that records every status and every 5xx."""
+def fuzz(op, url: str, headers: dict, job_id: str, statuses: list[int], failures: list[str]):
+    """A hypothesis test of one operation that records every status, every 5xx and
+    every answer that does not conform to the schema."""
 
     @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
-    @given(case=op.as_strategy())
-    def run(case) -> None:
-        response = case.call(base_url=url, headers=headers, timeout=30)
+    @given(case=op.as_strategy(), real_id=st.booleans())
+    def run(case, real_id: bool) -> None:
+        if real_id and "job_id" in (case.path_parameters or {}):
+            case.path_parameters["job_id"] = job_id
+        response = case.call(base_url=url, headers=headers, timeout=60)
         statuses.append(response.status_code)
+        where = f"{case.method} {case.formatted_path}"
         if response.status_code >= 500:
-            failures.append(f"{case.method} {case.formatted_path}: "
-                            f"{response.status_code} {response.text[:200]}")
-        elif response.status_code >= 400:
-            body = response.json()
-            assert isinstance(body.get("detail"), str), (op.label, body)
+            failures.append(f"{where}: {response.status_code} {response.text[:200]}")
+            return
+        try:
+            case.validate_response(response, checks=CHECKS)
+        except Exception as exc:  # schemathesis' FailureGroup: what did not conform
+            failures.append(f"{where}: {response.status_code}: {str(exc)[:300]}")
 
     return run
 
 
-def test_no_request_gets_a_server_error(server) -> None:
+@pytest.mark.parametrize("credentials", list(TOKEN_CASES))
+def test_no_request_gets_a_server_error_or_breaks_the_schema(server, credentials) -> None:
     schema = schemathesis.openapi.from_url(f"{server.url}/api/v1/openapi.json")
-    headers = {"Authorization": f"Bearer {TOKENS['alice']}"}
+    headers = TOKEN_CASES[credentials]
     failures: list[str] = []
     statuses: list[int] = []
     tested = 0
@@ -55,15 +82,17 @@ def test_no_request_gets_a_server_error(server) -> None:
         if op.label in SKIP:
             continue
         tested += 1
-
-        fuzz(op, server.url, headers, statuses, failures)()
+        fuzz(op, server.url, headers, server.finished["id"], statuses, failures)()
     assert tested >= 14
     assert len(statuses) >= 5 * tested, f"only {len(statuses)} requests were made"
-    assert any(200 <= s < 300 for s in statuses) and any(s >= 400 for s in statuses)
+    if credentials == "valid token":
+        assert any(200 <= s < 300 for s in statuses) and any(s >= 400 for s in statuses)
+    else:  # only the public routes (health, info, samples, the schema) answer
+        assert 401 in statuses
     assert not failures, "\n".join(failures[:20])
     r = httpx.get(f"{server.url}/api/v1/jobs/00000000-0000-0000-0000-000000000000/events",
                   headers=headers)
-    assert r.status_code == 404
+    assert r.status_code == (404 if credentials == "valid token" else 401)
 
 
 @pytest.mark.parametrize(("params", "named"), [

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import io
+import json
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -227,12 +228,15 @@ def test_a_ground_truth_bomb_is_refused_before_it_is_read(server, tmp_path) -> N
 
 
 def test_a_job_past_the_time_limit_fails_with_the_reason(tmp_path) -> None:
-    """TCSR_MAX_JOB_S bounds a job's wall time over its attempts (embedded worker)."""
+    """TCSR_MAX_JOB_S bounds a job's wall time over its attempts (embedded worker),
+    also where the submit-time estimate let it in (here: workers declared 10,000
+    times faster than they are, TCSR_WORKER_SPEED)."""
     from test_service_support import TINY
 
     from service.client import Client
 
-    srv = Server(tmp_path / "data", base_env(TCSR_MAX_JOB_S="3", TCSR_PROGRESS_EVERY_S="0.2"))
+    srv = Server(tmp_path / "data", base_env(TCSR_MAX_JOB_S="3", TCSR_PROGRESS_EVERY_S="0.2",
+                                             TCSR_WORKER_SPEED="10000"))
     try:
         with Client(srv.url) as c:
             job = c.submit_sample("sheet", params={**TINY, "iterations": 200_000},
@@ -348,5 +352,33 @@ def test_an_upload_that_outgrows_the_parse_memory_gets_a_413(tmp_path) -> None:
         small = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=60,
                            files={"files": ("seq.npz", _upload(3, 300))})
         assert small.status_code == 201, small.text
+    finally:
+        srv.stop()
+
+
+def test_a_job_that_cannot_fit_a_worker_is_refused_at_submit(tmp_path) -> None:
+    """solver.budget at submit: with workers of 2 GiB (TCSR_WORKER_MEMORY_BYTES), 300
+    frames at a 128 x 128 surface grid each (about 11 GiB of grids) get a 422 that
+    names the memory and its largest part, and leave no job; with the default grid
+    (1.4 GiB) the same upload is accepted. A 2 h limit (TCSR_MAX_JOB_S) refuses
+    200,000 steps of the fast preset (about 4 h at 75 ms a step), by its estimate."""
+    srv = Server(tmp_path / "data", base_env(TCSR_WORKER_MEMORY_BYTES=str(2 * 1024**3),
+                                             TCSR_MAX_JOB_S="7200"), no_worker=True)
+    try:
+        data = _upload(300, 200)
+
+        def submit(params: dict) -> httpx.Response:
+            return httpx.post(f"{srv.url}/api/v1/jobs", files={"files": ("seq.npz", data)},
+                              data={"params": json.dumps(params)}, timeout=60)
+
+        r = submit({"mesh_resolution": 128, "n_patches": 10})
+        assert r.status_code == 422, r.text
+        assert "GiB of memory" in r.json()["detail"] and "surface grids" in r.json()["detail"]
+        assert httpx.get(f"{srv.url}/api/v1/jobs", timeout=30).json()["total"] == 0
+        r = submit({"iterations": 200_000, "log_every": 100})
+        assert r.status_code == 422 and "time limit of 2.0 h" in r.json()["detail"], r.text
+        assert submit({}).status_code == 201
+        info = httpx.get(f"{srv.url}/api/v1/info", timeout=30).json()
+        assert info["limits"]["worker_memory_bytes"] == 2 * 1024**3
     finally:
         srv.stop()

@@ -119,3 +119,37 @@ def test_owners_take_turns(tmp_path) -> None:
     assert fair_order(db, fresh, 60) == [fresh]
     assert fair_order(db, alice[0], 60) == []  # stale, but not the message's own
     db.dispose()
+
+
+def test_racing_reconcilers_count_a_dead_workers_job_once(database_url) -> None:
+    """Four reconcilers (the API's and three workers', each with its own connections)
+    find one stale running job at the same instant: it is queued again once, with
+    one crash counted and one message sent, however they interleave."""
+    db = Database(database_url)
+    db.migrate()
+    settings = Settings(broker_url="memory://")
+    queue = JobQueue(settings)
+    sent: list[str] = []
+    queue.enqueue = sent.append  # the broker's side is not under test; the count is
+    reconcilers = [Database(database_url) for _ in range(4)]
+    job_id = _add_job(db, "alice", 60.0, status=JobStatus.running, worker="dead:1:1",
+                      heartbeat_at=datetime.now(UTC) - timedelta(seconds=600), lease=3)
+    barrier = threading.Barrier(len(reconcilers))
+
+    def reconcile(k: int) -> None:
+        barrier.wait()
+        requeue_stale(reconcilers[k], queue, stale_after_s=60, max_crashes=3)
+
+    threads = [threading.Thread(target=reconcile, args=(k,)) for k in range(len(reconcilers))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    with db.session() as s:
+        row = s.get(Job, job_id)
+        assert (row.status, row.crashes, row.worker) == (JobStatus.queued, 1, None)
+        assert row.lease > 3
+    assert sent == [job_id]
+    for r in reconcilers:
+        r.dispose()
+    db.dispose()

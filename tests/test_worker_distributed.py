@@ -57,11 +57,18 @@ def cluster(tmp_path_factory):
         for w in workers:
             w.stop()
 
-    yield {"api": api, "start_worker": start_worker, "stop_workers": stop_workers,
-           "root": root, "schema": schema, "queue": queue}
+    cluster = {"api": api, "start_worker": start_worker, "stop_workers": stop_workers,
+               "root": root, "schema": schema, "queue": queue}
+
+    def restart_api() -> None:
+        cluster["api"].stop()
+        cluster["api"] = Server(root / "shared", env, no_worker=True)
+
+    cluster["restart_api"] = restart_api
+    yield cluster
     for w in workers:
         w.stop()
-    api.stop()
+    cluster["api"].stop()
     with psycopg.connect("postgresql://postgres@127.0.0.1:5432/test", autocommit=True) as c:
         c.execute(f"DROP SCHEMA {schema} CASCADE")
     import redis
@@ -195,6 +202,28 @@ def test_a_lost_message_is_sent_again(cluster) -> None:
         assert c.job(jid)["status"] == "queued"
         cluster["start_worker"]("w7")
         assert c.wait(jid, timeout=180)["status"] == "succeeded"
+
+
+def test_a_worker_mends_a_lost_message_while_the_api_is_down(cluster) -> None:
+    """The API is stopped and the queued job's message is lost: the reconciler of a
+    `tcsr worker` (service.reconcile) sends it again, and that worker runs it."""
+    import redis
+
+    cluster["stop_workers"]()
+    broker = redis.Redis.from_url("redis://127.0.0.1:6379/0")
+    with Client(cluster["api"].url) as c:
+        jid = c.submit_sample("sheet", params={**TINY, "iterations": 40},
+                              sample_options={"n_frames": 3, "n_points": 200})["id"]
+    cluster["api"].stop()
+    try:
+        broker.delete(cluster["queue"])
+        w = cluster["start_worker"]("w8")
+        wait_for(lambda: f"job {jid}: succeeded" in w.output(), 180, "the worker running it")
+        assert f"job {jid}: queued but not in the broker, sent again" in w.output()
+    finally:
+        cluster["restart_api"]()
+    with Client(cluster["api"].url) as c:
+        assert c.job(jid)["status"] == "succeeded"
 
 
 def _snapshot(folder) -> dict[str, tuple[int, int, int]]:

@@ -1,4 +1,5 @@
-"""`tcsr worker`: a Celery worker consuming the tcsr queue."""
+"""`tcsr worker`: a Celery worker consuming the tcsr queue, with a reconciler
+(service.reconcile) of its own."""
 
 from __future__ import annotations
 
@@ -47,13 +48,23 @@ def run_worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.loglevel.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)
+    from service.db import Database
+    from service.queue import JobQueue
+    from service.reconcile import Reconciler
     from worker.app import app
 
+    db = Database(settings.resolved_database_url())
+    db.migrate()
+    reconciler = Reconciler(db, JobQueue(settings, app), settings)  # mends while the API is down
+    reconciler.start()
     argv = ["worker", "--loglevel", args.loglevel, "-Q", app.conf.task_default_queue,
             "--without-gossip", "--without-mingle",
             "--pool", "solo" if concurrency == 1 else "prefork",
             "--concurrency", str(concurrency)]
     if args.hostname:
         argv += ["--hostname", args.hostname]
-    app.worker_main(argv)
+    try:
+        app.worker_main(argv)
+    finally:
+        reconciler.stop.set()
     return 0

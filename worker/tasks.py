@@ -37,11 +37,12 @@ from service.db import (
     LossRecord,
     Metric,
 )
-from service.jobs import claim_next, hold_lease
-from service.queue import RUN_JOB, latest_app
+from service.jobs import claim_next, hold_lease, requeue_crashed
+from service.queue import RUN_JOB, JobQueue, latest_app
 from service.settings import Settings, get_settings
 from service.store import ArtifactStore
 from solver.files import guarded_writes
+from worker.child import JobProcess
 
 log = logging.getLogger("tcsr.worker")
 COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "quality.npz",
@@ -418,7 +419,8 @@ def run_job(self, job_id: str) -> str:
     """Run job `job_id` (the message carries only the id; the row has the rest)."""
     ctx = context(self.app)
     app = latest_app() or self.app
-
+    if getattr(app, "tcsr_job_process", False):
+        return _run_in_child(app, ctx, job_id, self.request.hostname or "embedded")
     runner = JobRunner(ctx, job_id, self.request.hostname or "worker",
                        lambda: app.send_task(RUN_JOB, args=[runner.job_id],
                                              queue=ctx.settings.queue))
@@ -426,6 +428,23 @@ def run_job(self, job_id: str) -> str:
     log.info("job %s: %s", runner.job_id, result)
     return result
 
+
+_job_processes: dict[int, JobProcess] = {}
+
+
+def _run_in_child(app: Celery, ctx: WorkerContext, job_id: str, worker_name: str) -> str:
+    """The embedded worker's run of a job: in its child process (worker.child). A
+    child that died takes its job's crash with it at once (requeued or failed)."""
+    process = _job_processes.get(id(app))
+    if process is None:
+        process = _job_processes[id(app)] = JobProcess(ctx.settings,
+                                                       nice=ctx.settings.embedded_nice)
+    result, pid = process.run(job_id, worker_name, ctx.shutdown)
+    if result == "crashed":
+        for requeued in requeue_crashed(ctx.db, JobQueue(ctx.settings, app),
+                                        f"{worker_name}:{pid}:", ctx.settings.max_crashes):
+            log.warning("job %s: its job process died; queued again", requeued)
+    return result
 
 
 @worker_shutting_down.connect
