@@ -8,6 +8,8 @@ truth) and is scored by solver.evaluation on the same pairs.
 
 Methods (pair-wise ones predict each scored pair (A, B) directly, as in the paper):
 - our: run_reconstruction, method our (--preset, default fast), evaluate_atlas;
+- atlasnet, dsr: the same with those methods (Chamfer only; Chamfer and DSR's
+  distortion terms), same preset;
 - nricp: solver.baselines.nricp (--nricp-strategy, default direct);
 - cc: solver.baselines.cc, trained on the sequence (--cc-iterations);
 - cpd: Coherent Point Drift, deformable (rustcpd, low rank 300, normalised inputs);
@@ -40,8 +42,10 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import prepare
+from bench.responsive import machine
 
-METHODS = ("our", "nricp", "cc", "cpd", "fmaps", "icp", "identity")
+METHODS = ("our", "atlasnet", "dsr", "nricp", "cc", "cpd", "fmaps", "icp", "identity")
+ATLAS_METHODS = ("our", "atlasnet", "dsr")
 PEER_POINTS = 2000  # points per frame given to the peers (subsampled once per frame)
 
 Match = Callable[[int, int, np.ndarray], np.ndarray]
@@ -133,12 +137,12 @@ def icp_match(clouds: list[np.ndarray], seed: int) -> Match:
     return match
 
 
-def run_ours(gt, clouds, args) -> dict:
+def run_atlas(method: str, gt, clouds, args) -> dict:
     from solver.api import run_reconstruction
     from solver.config import make_config
     from solver.evaluation import evaluate_atlas
 
-    config = make_config("our", args.preset, seed=args.seed)
+    config = make_config(method, args.preset, seed=args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         run_reconstruction(clouds, config, tmp)
         with np.load(Path(tmp) / "reconstruction.npz") as rec:
@@ -173,7 +177,8 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
 
 
 def label(method: str, args) -> str:
-    return {"our": f"our ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
+    return {"our": f"our ({args.preset})", "atlasnet": f"AtlasNet ({args.preset})",
+            "dsr": f"DSR ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
             "cc": f"CC {args.cc_iterations} it", "cpd": "CPD (rustcpd)",
             "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
             "identity": "identity (no motion)"}[method]
@@ -183,8 +188,8 @@ def run_method(method: str, sequence: str, variant: str, gt, clouds, args) -> di
     row = {"sequence": sequence, "variant": variant, "method": label(method, args)}
     started = time.monotonic()
     try:
-        scores = run_ours(gt, clouds, args) if method == "our" else pairwise_scores(
-            method, gt, clouds, args)
+        scores = (run_atlas(method, gt, clouds, args) if method in ATLAS_METHODS
+                  else pairwise_scores(method, gt, clouds, args))
     except ImportError as exc:
         return {**row, "error": f"not installed: {exc.name} (pip install -e '.[bench]')"}
     return {**row, **scores, "wall_s": time.monotonic() - started}
@@ -242,6 +247,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.pairs < 1:
         parser.error("--pairs must be >= 1")
     methods = [m for m in args.methods if m != "our" or not args.skip_ours]
+    print(f"machine: {machine()}; seed {args.seed}, {args.pairs} scored pairs", flush=True)
     rows: list[dict] = []
     for sequence in args.sequences:
         for variant in args.variants:

@@ -6,8 +6,8 @@
    --frames frames of --points points (an NPZ `points` (T, N, 3) float32), against a
    real `tcsr serve --no-worker` on this machine (SQLite, local artifact folder).
 2. Latency of `GET /jobs/{id}` with --clients concurrent clients (asyncio + httpx),
-   with no job running and (--worker) while the embedded worker of a second
-   `tcsr serve` runs a job on the same cores.
+   each sending its next request as soon as the last is answered (saturation;
+   bench/responsive.py measures pollers while a job runs).
 3. Size and write time of the animated GLB (solver.gltf.animation_glb) for --frames
    frames, 10 patches, a 24 x 24 grid per patch (the fast preset's mesh_resolution).
 Prints one table.
@@ -40,14 +40,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(data_dir: Path, worker: bool = False) -> tuple[subprocess.Popen, str]:
-    """A `tcsr serve` on a free loopback port (SQLite; the embedded worker only
-    with `worker`), once it answers /health: (process, base URL)."""
+def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
+    """A `tcsr serve --no-worker` on a free loopback port (SQLite), once it answers
+    /health: (process, base URL)."""
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("TCSR_")}
     proc = subprocess.Popen(
         [str(Path(sys.executable).with_name("tcsr")), "serve", "--port", str(port),
-         "--data-dir", str(data_dir), *([] if worker else ["--no-worker"])],
+         "--data-dir", str(data_dir), "--no-worker"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):
@@ -94,35 +94,6 @@ async def bench_latency(url: str, job_id: str, clients: int, per_client: int
     return latencies, wall
 
 
-def latency_while_a_job_runs(data_dir: Path, args: argparse.Namespace
-                             ) -> tuple[list[float], float, float]:
-    """(latencies, wall s, the job's steps a second) of GET /jobs/{id} while the
-    embedded worker of a fresh `tcsr serve` runs a job of the uploaded sequence."""
-    proc, url = start_server(data_dir, worker=True)
-    try:
-        rng = np.random.default_rng(0)
-        buf = io.BytesIO()
-        np.savez(buf, points=rng.normal(size=(35, 8000, 3)).astype(np.float32))
-        r = httpx.post(f"{url}/api/v1/jobs", files={"files": ("seq.npz", buf.getvalue())},
-                       data={"params": '{"iterations": 100000}'}, timeout=300)
-        assert r.status_code == 201, r.text
-        job_id = r.json()["id"]
-        for _ in range(600):  # until it steps (the encoder, the first log)
-            job = httpx.get(f"{url}/api/v1/jobs/{job_id}", timeout=30).json()
-            if job["status"] == "running" and job["iteration"] >= 20:
-                break
-            time.sleep(0.5)
-        first = httpx.get(f"{url}/api/v1/jobs/{job_id}", timeout=30).json()
-        lat, wall = asyncio.run(bench_latency(url, job_id, args.clients, args.requests))
-        last = httpx.get(f"{url}/api/v1/jobs/{job_id}", timeout=30).json()
-        rate = ((last["iteration"] - first["iteration"])
-                / max(last["timings"]["elapsed_s"] - first["timings"]["elapsed_s"], 1e-9))
-        return lat, wall, rate
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(60)
-
-
 def bench_glb(frames: int) -> tuple[float, int]:
     from solver.gltf import animation_glb
 
@@ -150,8 +121,6 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--requests", type=int, default=20, help="per client")
     ap.add_argument("--repeats", type=int, default=3, help="uploads timed")
-    ap.add_argument("--worker", action="store_true",
-                    help="also measure the latency while the embedded worker runs a job")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         proc, url = start_server(Path(tmp) / "data")
@@ -161,9 +130,6 @@ def main() -> int:
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
-        busy = None
-        if args.worker:
-            busy = latency_while_a_job_runs(Path(tmp) / "busy", args)
     glb_s, glb_bytes = bench_glb(args.frames)
     n = len(lat)
     print(f"| measure ({os.cpu_count()} CPU cores) | value |")
@@ -174,12 +140,6 @@ def main() -> int:
     print(f"| GET /jobs/{{id}}, {args.clients} concurrent clients, {n} requests: p50 / p95 / "
           f"p99 | {pct(lat, 50):.0f} / {pct(lat, 95):.0f} / {pct(lat, 99):.0f} ms |")
     print(f"| GET /jobs/{{id}} throughput | {n / wall:.0f} requests/s |")
-    if busy is not None:
-        blat, bwall, steps = busy
-        print(f"| the same while the embedded worker runs a job: p50 / p95 / p99 | "
-              f"{pct(blat, 50):.0f} / {pct(blat, 95):.0f} / {pct(blat, 99):.0f} ms |")
-        print(f"| ... throughput; the job's steps a second meanwhile | "
-              f"{len(blat) / bwall:.0f} requests/s; {steps:.1f} |")
     print(f"| animated GLB, {args.frames} frames x 10 patches x 24 x 24: size | "
           f"{glb_bytes / 2**20:.1f} MiB |")
     print(f"| animated GLB write time | {glb_s:.2f} s |")
