@@ -64,3 +64,5 @@ class EmbeddedWorker:
             self.controller.stop(in_sighandler=False)
         if self.thread is not None:
             self.thread.join(timeout)
+        for stop in getattr(self.app, "tcsr_on_stop", []):  # the job process (worker.child)
+            stop()

@@ -38,6 +38,7 @@ def make_celery(settings: Settings) -> Celery:
     )
     app.tcsr_settings = settings  # the workers' tasks read their settings here
     app.tcsr_shutdown = threading.Event()  # set when an embedded worker stops
+    app.tcsr_on_stop = []  # callables an embedded worker calls once it has stopped
     _latest[:] = [app]
     return app
 

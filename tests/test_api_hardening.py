@@ -382,3 +382,56 @@ def test_a_job_that_cannot_fit_a_worker_is_refused_at_submit(tmp_path) -> None:
         assert info["limits"]["worker_memory_bytes"] == 2 * 1024**3
     finally:
         srv.stop()
+
+
+def _zip_bomb() -> bytes:
+    """A zip of three frames whose first member expands from about 0.4 MB to 420 MB
+    (under the 512 MiB a member may have, far over the compression ratio allowed)."""
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        with z.open("frame_000.xyz", "w", force_zip64=True) as f:
+            line = b"0 0 0\n" * 100_000
+            for _ in range(700):
+                f.write(line)
+        for k in (1, 2):
+            z.writestr(f"frame_{k:03d}.xyz", b"0 0 0\n1 0 0\n0 1 0\n" * 100)
+    return buf.getvalue()
+
+
+def _large_xyz() -> bytes:
+    """One 1.3 M-point .xyz frame (about 50 MB of text), above TCSR_MAX_POINTS (1 M)."""
+    rng = np.random.default_rng(0)
+    out = io.BytesIO()
+    np.savetxt(out, rng.normal(size=(1_300_000, 3)), fmt="%.6f")
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("hostile", ["zip bomb", "large xyz", "huge sample"])
+def test_hostile_uploads_leave_the_api_s_memory_where_it_was(tmp_path, hostile) -> None:
+    """The issue's probes against a fresh `tcsr serve`, each refused with a 4xx naming
+    the problem, while the API process's peak RSS (VmHWM, from its idle peak)
+    grows by less than 100 MB: uploads are read in a memory-limited child process
+    (service.parsing), samples checked before they are generated."""
+    srv = Server(tmp_path / "data", base_env(TCSR_AUTH="on",
+                                             TCSR_TOKENS=f"alice:{TOKENS['alice']}"),
+                 no_worker=True)
+    try:
+        idle = _peak_rss_mb(srv.proc.pid)
+        if hostile == "huge sample":
+            r = httpx.post(f"{srv.url}/api/v1/jobs/from-sample", headers=HEADERS,
+                           timeout=120, json={"sample": "walker", "sample_options": {
+                               "n_frames": 40, "n_points": 3_000_000}})
+            expected, named = 422, "n_points"
+        else:
+            files = ([("files", ("seq.zip", _zip_bomb()))] if hostile == "zip bomb" else
+                     [("files", ("f0.xyz", _large_xyz())),
+                      ("files", ("f1.xyz", b"0 0 0\n1 0 0\n0 1 0\n" * 100))])
+            r = httpx.post(f"{srv.url}/api/v1/jobs", headers=HEADERS, timeout=120,
+                           files=files)
+            expected, named = 400, ("compression ratio" if hostile == "zip bomb" else "points")
+        assert r.status_code == expected and named in r.json()["detail"], r.text
+        assert _peak_rss_mb(srv.proc.pid) - idle < 100
+    finally:
+        srv.stop()

@@ -126,6 +126,7 @@ class JobProcess:
                     proc.join()
                     log.error("job %s: the job process (pid %d) died with exit code %s",
                               job_id, pid, proc.exitcode)
+                    conn.close()
                     self._proc = self._conn = None
                     return "crashed", pid
                 if shutdown.is_set() and not asked_to_stop:
@@ -145,4 +146,6 @@ class JobProcess:
             if proc.is_alive():
                 proc.kill()
                 proc.join(5)
+        if self._conn is not None:
+            self._conn.close()
         self._proc = self._conn = None

@@ -439,6 +439,7 @@ def _run_in_child(app: Celery, ctx: WorkerContext, job_id: str, worker_name: str
     if process is None:
         process = _job_processes[id(app)] = JobProcess(ctx.settings,
                                                        nice=ctx.settings.embedded_nice)
+        app.tcsr_on_stop.append(process.stop)
     result, pid = process.run(job_id, worker_name, ctx.shutdown)
     if result == "crashed":
         for requeued in requeue_crashed(ctx.db, JobQueue(ctx.settings, app),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+import weakref
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -28,6 +30,7 @@ class Database:
         if url.startswith("sqlite"):
             event.listen(self.engine, "connect", _sqlite_pragmas)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
+        os.register_at_fork(after_in_child=_forget_pool_in_child(weakref.ref(self)))
 
     def migrate(self) -> None:
         """Run the Alembic migrations up to head (idempotent)."""
@@ -66,6 +69,19 @@ class Database:
     def dispose(self) -> None:
         """Close every pooled connection."""
         self.engine.dispose()
+
+
+def _forget_pool_in_child(ref: weakref.ref) -> Callable[[], None]:
+    """After a fork (Celery's prefork pool): the child drops the parent's pooled
+    connections without closing them, so it neither uses nor ends the parent's
+    sockets (SQLAlchemy's advice for forked processes)."""
+
+    def forget() -> None:
+        db = ref()
+        if db is not None:
+            db.engine.dispose(close=False)
+
+    return forget
 
 
 def _sqlite_pragmas(dbapi_conn, _record) -> None:
