@@ -127,10 +127,7 @@ def test_racing_reconcilers_count_a_dead_workers_job_once(database_url) -> None:
     one crash counted and one message sent, however they interleave."""
     db = Database(database_url)
     db.migrate()
-    settings = Settings(broker_url="memory://")
-    queue = JobQueue(settings)
-    sent: list[str] = []
-    queue.enqueue = sent.append  # the broker's side is not under test; the count is
+    queue = JobQueue(Settings(broker_url="memory://", queue=f"reconcile-{uuid.uuid4().hex}"))
     reconcilers = [Database(database_url) for _ in range(4)]
     job_id = _add_job(db, "alice", 60.0, status=JobStatus.running, worker="dead:1:1",
                       heartbeat_at=datetime.now(UTC) - timedelta(seconds=600), lease=3)
@@ -149,7 +146,7 @@ def test_racing_reconcilers_count_a_dead_workers_job_once(database_url) -> None:
         row = s.get(Job, job_id)
         assert (row.status, row.crashes, row.worker) == (JobStatus.queued, 1, None)
         assert row.lease > 3
-    assert sent == [job_id]
+    assert queue.length() == 1  # one message in the (in-process) broker's queue
     for r in reconcilers:
         r.dispose()
     db.dispose()

@@ -88,10 +88,6 @@ class JobProcess:
         self._conn: Connection | None = None
         self._lock = threading.Lock()  # one job at a time
 
-    @property
-    def pid(self) -> int | None:
-        return self._proc.pid if self._proc is not None else None
-
     def _start(self) -> None:
         context = multiprocessing.get_context("spawn")  # no copy of the API's threads
         parent, child = context.Pipe()
