@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import re
 from typing import Annotated, Any
 
 import numpy as np
@@ -21,6 +20,7 @@ from service.auth import Authenticator
 from service.db import TERMINAL, Job, JobStatus
 from service.parsing import ParseOutOfMemory
 from service.schemas import (
+    AssetInfo,
     Correspondences,
     ErrorBody,
     FrameInfo,
@@ -44,6 +44,7 @@ from service.uploads import (
 )
 from solver.budget import estimate
 from solver.config import SolverConfig, effective_iterations, has_surface, make_config
+from solver.contracts import ASSETS, FRAME_FORMATS, SEQUENCE_FORMATS, asset_pattern
 from solver.sequence import SequenceError
 
 PREFIX = "/api/v1"
@@ -66,8 +67,7 @@ async def current_user(request: Request) -> str:
 
 
 User = Annotated[str, Depends(current_user)]
-ASSET_RE = re.compile(r"^(animation\.glb|reconstruction\.npz|input\.npz|surface\.npz|"
-                      r"correspondences\.npz|quality\.npz|report\.json|frames/\d{1,5}\.glb)$")
+ASSET_RE = asset_pattern()
 
 
 # --------------------------------------------------------------------------- views
@@ -478,7 +478,7 @@ def delete_job(job_id: str, state: State, user: User) -> Response:
 
 # --------------------------------------------------------------------------- results
 
-SURFACE_ASSET_RE = re.compile(r"^(animation\.glb|surface\.npz|frames/\d{1,5}\.glb)$")
+SURFACE_ASSET_RE = asset_pattern(surface_only=True)
 
 
 def tracked_correspondences(state: ServiceState, job_id: str, source: int, target: int
@@ -619,6 +619,10 @@ def info(state: State, request: Request) -> Info:
         embedded_worker=(state.embedded_worker is not None) if known else None,
         device=state.device_report() if known else None,
         methods=list(METHODS), presets=list(PRESETS),
+        statuses=[s.value for s in JobStatus], terminal_statuses=sorted(TERMINAL),
+        frame_formats=sorted(FRAME_FORMATS), sequence_formats=sorted(SEQUENCE_FORMATS),
+        assets={n: AssetInfo(description=a.description, surface=a.surface)
+                for n, a in ASSETS.items()},
     )
 
 

@@ -123,6 +123,11 @@ class Correspondences(BaseModel):
     nearest: list[int] = Field(description="(N_source,) index of the nearest input point of target")
 
 
+class AssetInfo(BaseModel):
+    description: str
+    surface: bool = Field(description="only methods with a surface (atlas methods) have it")
+
+
 class Info(BaseModel):
     """What the service is. With auth on, the deployment's details (queue length,
     workers, device) only for a valid token: null for anonymous requests."""
@@ -136,6 +141,13 @@ class Info(BaseModel):
     device: str | None
     methods: list[str]
     presets: list[str]
+    statuses: list[str] = Field(description="every job status, in lifecycle order")
+    terminal_statuses: list[str] = Field(description="the statuses a job ends in")
+    frame_formats: list[str] = Field(description="file extensions of one frame "
+                                     "(a folder or zip of them is a sequence)")
+    sequence_formats: list[str] = Field(description="file extensions of a whole sequence")
+    assets: dict[str, AssetInfo] = Field(description="result names ('frames/{k}.glb': frame "
+                                         "k's surface) -> what they are")
 
 
 class Health(BaseModel):

@@ -41,12 +41,11 @@ from service.jobs import claim_next, hold_lease, requeue_crashed
 from service.queue import RUN_JOB, JobQueue, latest_app
 from service.settings import Settings, get_settings
 from service.store import ArtifactStore
+from solver.contracts import COPIED_FILES, frame_glb_name
 from solver.files import guarded_writes
 from worker.child import JobProcess
 
 log = logging.getLogger("tcsr.worker")
-COPIED = ("reconstruction.npz", "surface.npz", "correspondences.npz", "input.npz", "quality.npz",
-          "report.json")
 
 
 @dataclass
@@ -346,11 +345,11 @@ class JobRunner:
             for k in range(grid.shape[0]):
                 if self.ctx.shutdown.is_set():
                     raise LostJob(self.job_id)
-                store.write_bytes(self.job_id, f"assets/frames/{k}.glb",
+                store.write_bytes(self.job_id, f"assets/{frame_glb_name(k)}",
                                   frame_glb(grid[k], uv_axis, patch_ok))
             store.write_bytes(self.job_id, "assets/animation.glb",
                               animation_glb(grid, uv_axis, patch_ok))
-        for name in COPIED:
+        for name in COPIED_FILES:
             if (outdir / name).is_file():
                 store.copy_in(self.job_id, f"assets/{name}", outdir / name)
 

@@ -16,20 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from solver.contracts import FRAME_FORMATS
 from solver.sequence.validate import SequenceError
-
-FRAME_FORMATS: dict[str, str] = {
-    ".ply": "ply",
-    ".obj": "obj",
-    ".xyz": "xyz",
-    ".txt": "xyz",
-    ".csv": "xyz",
-    ".npy": "npy",
-    ".pcd": "pcd",
-    ".las": "las",
-    ".laz": "laz",
-}
-"""File extension -> frame format name."""
 
 Source = bytes | Path
 

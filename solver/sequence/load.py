@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from solver.cleaning import CleaningOptions, clean_frames
+from solver.contracts import SEQUENCE_FORMATS
 from solver.sequence.archive import checked_members, is_ignored, iter_members, open_zip
 from solver.sequence.formats import (
     FRAME_FORMATS,
@@ -34,7 +35,6 @@ from solver.sequence.validate import (
     validate_frames,
 )
 
-SEQUENCE_FORMATS = {".zip": "zip", ".npz": "npz", ".npy": "npy"}
 MESH_MODES = ("surface", "vertices")
 
 
