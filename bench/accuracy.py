@@ -76,7 +76,7 @@ def run_row(args: argparse.Namespace) -> dict:
     if args.iterations:
         overrides["iterations"] = args.iterations
     solver_seed = args.seed if args.solver_seed is None else args.solver_seed
-    config = make_config(args.method, args.preset, seed=solver_seed, **overrides)
+    config = make_config(args.method, args.preset, {"seed": solver_seed, **overrides})
     gt, clouds = prepare(args.sequence, args.variant, args.frames, args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
@@ -102,7 +102,7 @@ def run_row(args: argparse.Namespace) -> dict:
         "wall_s": wall,
         "optimisation_s": report["optimisation_s"],
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "iterations": report["iterations"],
+        "schedule.iterations": report["iterations"],
     }
 
 

@@ -34,16 +34,16 @@ CASES = [  # (frames, points, parameters beyond the fast preset): the runs solve
     (10, 2000, {}),
     (40, 10000, {}),
     (120, 10000, {}),
-    (40, 10000, {"late_atlas_points": 3000}),
-    (40, 10000, {"decoder_widths": [512, 512, 512], "code_size": 512}),
-    (40, 10000, {"alpha_rigid": 1.0, "rigid_copies": 4}),
-    (40, 10000, {"mesh_resolution": 64, "eval_points": 20000}),
-    (20, 50000, {"max_input_points": 50000}),
+    (40, 10000, {"sampling.late_atlas_points": 3000}),
+    (40, 10000, {"model.decoder_widths": [512, 512, 512], "model.code_size": 512}),
+    (40, 10000, {"losses.alpha_rigid": 1.0, "losses.rigid_copies": 4}),
+    (40, 10000, {"outputs.mesh_resolution": 64, "outputs.eval_points": 20000}),
+    (20, 50000, {"input.max_points": 50000}),
     (120, 2000, {}),
-    (120, 2000, {"eval_points": 20000}),
-    (120, 2000, {"mesh_resolution": 64}),
-    (40, 2000, {"decoder_widths": [512, 512, 512], "code_size": 512}),
-    (40, 2000, {"refine_iterations": 0}),
+    (120, 2000, {"outputs.eval_points": 20000}),
+    (120, 2000, {"outputs.mesh_resolution": 64}),
+    (40, 2000, {"model.decoder_widths": [512, 512, 512], "model.code_size": 512}),
+    (40, 2000, {"refine.steps": 0}),
 ]
 
 
@@ -65,8 +65,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=60)
     args = ap.parse_args()
-    short = {"iterations": args.iterations, "iterations_per_frame": 1,
-             "recovery_attempts": 0, "refine_iterations": 20}
+    short = {"schedule.iterations": args.iterations, "schedule.iterations_per_frame": 1,
+             "quality.recovery_attempts": 0, "refine.steps": 20}
     print(f"machine: {machine()}; {args.iterations} steps a run")
     print("| frames x points | parameters | peak RSS estimated / measured (MiB) | ratio | "
           "step estimated / measured (ms) | largest part |")
@@ -77,7 +77,7 @@ def main() -> int:
             sample = make_sample("cylinder", n_frames=frames, n_points=points)
             np.savez(seq, points=np.stack(sample.frames).astype(np.float32))
             params = {**short, **extra}
-            budget = estimate(make_config(**params), frames, points)
+            budget = estimate(make_config(overrides={**params}), frames, points)
             rss, report = run(seq, Path(tmp) / f"out{k}", params)
             step = float(report["optimisation_s"]) / max(int(report["iterations"]), 1)
             named = ", ".join(f"{key}={value}" for key, value in extra.items()) or "fast"

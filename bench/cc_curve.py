@@ -54,7 +54,8 @@ def main() -> int:
 
     torch.set_num_threads(args.threads)
     gt, clouds = prepare(args.sequence, args.variant, None, args.seed)
-    config = make_config("cc", seed=args.seed, iterations=args.steps, **parse_sets(args.set))
+    config = make_config("cc", overrides={"seed": args.seed, "schedule.iterations": args.steps,
+                                          **parse_sets(args.set)})
     trainer = CCTrainer(clouds, config, torch.device("cpu"))
     still = evaluate_matches(lambda a, b, p: p, gt, n_pairs=args.pairs, seed=args.seed)
     print(f"{args.sequence} ({args.variant}), CC {args.steps} steps, seed {args.seed}, "

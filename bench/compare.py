@@ -142,7 +142,7 @@ def run_atlas(method: str, gt, clouds, args) -> dict:
     from solver.config import make_config
     from solver.evaluation import evaluate_atlas
 
-    config = make_config(method, args.preset, seed=args.seed)
+    config = make_config(method, args.preset, {"seed": args.seed})
     with tempfile.TemporaryDirectory() as tmp:
         run_reconstruction(clouds, config, tmp)
         with np.load(Path(tmp) / "reconstruction.npz") as rec:
@@ -164,7 +164,8 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
         from solver.config import make_config
         from solver.optimize import resolve_device
 
-        config = make_config("cc", seed=args.seed, iterations=args.cc_iterations)
+        config = make_config("cc", overrides={"seed": args.seed,
+                                              "schedule.iterations": args.cc_iterations})
         trainer = CCTrainer(clouds, config, resolve_device(args.device))
         trainer.run()
         match = trainer.match

@@ -52,8 +52,9 @@ def cpu_name() -> str:
 
 
 def params(steps: int) -> dict[str, str]:
-    return {"iterations": str(steps), "iterations_per_frame": "0", "refine_iterations": "0",
-            "recovery_attempts": "0", "log_every": "50"}
+    return {"schedule.iterations": str(steps), "schedule.iterations_per_frame": "0",
+            "refine.steps": "0",
+            "quality.recovery_attempts": "0", "outputs.log_every": "50"}
 
 
 def step_cost(report: dict) -> float:

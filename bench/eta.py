@@ -42,7 +42,8 @@ def main() -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     overrides = dict(kv.split("=", 1) for kv in args.set)
-    config = make_config("our", "fast", seed=args.seed, recovery_attempts=0, **overrides)
+    config = make_config("our", "fast", {"seed": args.seed, "quality.recovery_attempts": 0,
+                                         **overrides})
     _, clouds = prepare(args.sequence, "plain", None, args.seed)
     records: list[tuple[float, str, int, float | None]] = []
     started = time.monotonic()
@@ -74,7 +75,7 @@ def main() -> int:
     secs = np.array([h["elapsed_s"] for h in history])
     cost = np.diff(secs) / np.diff(its)
     mid = its[1:]
-    late_from = int(config.late_from * steps)
+    late_from = int(config.sampling.late_from * steps)
     skip = report["encoder_constant_from"] or 0
     phases = {"encoder on": mid <= skip,
               "early": (mid > skip) & (mid <= late_from),
@@ -85,7 +86,7 @@ def main() -> int:
         if mask.any():
             ms = float(np.median(cost[mask]))
             print(f"{name:<12} {1000 * ms:17.1f} {ms / early:8.2f}")
-    extra = config.late_atlas_points / config.atlas_points - 1
+    extra = config.sampling.late_atlas_points / config.sampling.atlas_points - 1
     late = float(np.median(cost[phases["late"]]))
     print(f"late step cost per unit of (late/atlas points - 1): {(late / early - 1) / extra:.3f}")
     return 0

@@ -178,7 +178,8 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=300)
     args = ap.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # run the clean-ups below
-    params = {"iterations": args.iterations, "iterations_per_frame": 1, "recovery_attempts": 0}
+    params = {"schedule.iterations": args.iterations, "schedule.iterations_per_frame": 1,
+              "quality.recovery_attempts": 0}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         seq = Path(tmp) / "cylinder.npz"

@@ -103,9 +103,9 @@ def main() -> None:
     parser.add_argument("--no-recovery", action="store_true")
     args = parser.parse_args()
     config = make_config("our", args.preset)
-    settings = QualitySettings(frame_check=config.quality_strain_check,
-                               frame_poor=config.quality_strain_poor)
-    attempts = 0 if args.no_recovery else config.recovery_attempts
+    settings = QualitySettings(frame_check=config.quality.strain_check,
+                               frame_poor=config.quality.strain_poor)
+    attempts = 0 if args.no_recovery else config.quality.recovery_attempts
     gt, _ = prepare(args.sequence, args.variant, None, 0)
     gt = gt.astype(np.float64)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))

@@ -42,11 +42,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 TCSR = str(Path(sys.executable).with_name("tcsr"))
 TOKENS = {"ann": "ann-soak-token-0123456789", "bob": "bob-soak-token-9876543210"}
-PARAMS = {"n_patches": 2, "code_size": 32, "encoder_widths": [32, 32],
-          "decoder_widths": [32, 32], "points_per_frame": 200, "atlas_points": 200,
-          "rigid_copies": 2, "eval_points": 500, "mesh_resolution": 8, "log_every": 10,
-          "max_input_points": 500, "refine_iterations": 20, "recovery_attempts": 0,
-          "checkpoint_every_s": 1.0}
+PARAMS = {"model.n_patches": 2, "model.code_size": 32, "model.encoder_widths": [32, 32],
+          "model.decoder_widths": [32, 32], "sampling.points_per_frame": 200,
+          "sampling.atlas_points": 200,
+          "losses.rigid_copies": 2, "outputs.eval_points": 500, "outputs.mesh_resolution": 8,
+          "outputs.log_every": 10,
+          "input.max_points": 500, "refine.steps": 20, "quality.recovery_attempts": 0,
+          "outputs.checkpoint_every_s": 1.0}
 TERMINAL = {"succeeded", "failed", "canceled"}
 PG_ADMIN = "postgresql://postgres@127.0.0.1:5432/test"
 
@@ -146,7 +148,7 @@ def client_loop(url: str, user: str, tally: Tally, stop: threading.Event,
         while not stop.is_set():
             body = {"sample": rng.choice(["sheet", "cylinder"]), "job_id": str(uuid.uuid4()),
                     "sample_options": {"n_frames": 3, "n_points": 200},
-                    "params": {**PARAMS, "iterations": rng.randint(60, 200)}}
+                    "params": {**PARAMS, "schedule.iterations": rng.randint(60, 200)}}
             try:
                 r = tally.saw(http.post("/jobs/from-sample", json=body), "submit")
                 if r.status_code in (409, 429):

@@ -96,14 +96,14 @@ def main() -> None:
     trainers = {}
     for text in args.variants:
         label, overrides = parse_variant(text)
-        config = make_config("our", "fast", **overrides)
+        config = make_config("our", "fast", {**overrides})
         trainer = Trainer(frames, config, torch.device("cpu"))
         # From --at, or where the window covers the whole sequence; warmed up near
         # the surface.
         if args.at is not None:
-            trainer.state.iteration = int(args.at * config.iterations)
+            trainer.state.iteration = int(args.at * config.schedule.iterations)
         elif not args.from_start:
-            trainer.state.iteration = int(config.progressive_end * config.iterations)
+            trainer.state.iteration = int(config.progressive.end * config.schedule.iterations)
         started = time.monotonic()
         for _ in range(args.warmup):
             trainer.step()

@@ -90,20 +90,21 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     overrides = dict(kv.split("=", 1) for kv in args.set)
-    config = make_config("our", args.preset, seed=args.seed, **overrides)
+    config = make_config("our", args.preset, {"seed": args.seed, **overrides})
     gt, clouds = prepare(args.sequence, args.variant, None, args.seed)
     run = prepare_training(validate_frames(clouds), config)
     trainer = Trainer(run.normalised, run.config, run.device)
-    print(f"{args.sequence} seed {args.seed}: {run.config.iterations} steps in the full run; "
+    print(f"{args.sequence} seed {args.seed}: {run.config.schedule.iterations} steps in the "
+          f"full run; "
           f"overrides {overrides or 'none'}")
     gt_trees = [cKDTree(g) for g in gt]
     started = time.monotonic()
-    while trainer.state.iteration < min(args.steps, run.config.iterations):
+    while trainer.state.iteration < min(args.steps, run.config.schedule.iterations):
         trainer.step()
         it = trainer.state.iteration
         if it % args.every and it != args.steps:
             continue
-        lo, hi = trainer.sampler.window(it / run.config.iterations)
+        lo, hi = trainer.sampler.window(it / run.config.schedule.iterations)
         recon = Reconstruction(trainer.model, run.normalised, run.centre, run.scale,
                                run.config, run.device, run.rotations, run.translations)
         points, _, _ = recon.scoring_sample(recon.patch_ok())

@@ -127,10 +127,10 @@ def _config(state: ServiceState, method: str, preset: str,
         if forbidden in params:
             raise HTTPException(422, f"parameter {forbidden!r}: pass it as its own field")
     try:
-        config = make_config(method, preset, **params)
+        config = make_config(method, preset, params)
     except (ValueError, TypeError) as exc:
         raise HTTPException(422, str(exc)) from exc
-    if config.iterations > state.settings.max_iterations:
+    if config.schedule.iterations > state.settings.max_iterations:
         raise HTTPException(422, f"parameter 'iterations' is above this server's limit of "
                                  f"{state.settings.max_iterations}")
     return config
@@ -218,9 +218,10 @@ def _created(state: ServiceState, user: str, job_id: str, frames: list[np.ndarra
     steps = effective_iterations(config, len(frames))
     if steps > state.settings.max_iterations:
         raise HTTPException(
-            422, f"parameter 'iterations_per_frame': {len(frames)} frames x "
-                 f"{config.iterations_per_frame} = {steps} iterations, above this server's "
-                 f"limit of {state.settings.max_iterations}; lower it or set 'iterations'")
+            422, f"parameter 'schedule.iterations_per_frame': {len(frames)} frames x "
+                 f"{config.schedule.iterations_per_frame} = {steps} iterations, above this "
+                 f"server's limit of {state.settings.max_iterations}; lower it or set "
+                 f"'schedule.iterations'")
     _check_budget(state, config, frames)
     for _ in range(2):  # once more if the row that took the id is gone again
         try:

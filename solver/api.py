@@ -10,7 +10,7 @@ import json
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,8 +46,8 @@ REFINE_SECONDS_PER_VERTEX_STEP = 1e-6
 
 def refine_seconds_prior(config: SolverConfig, n_frames: int) -> float:
     """The refinement's expected seconds (0 when it is off), before it starts."""
-    return (REFINE_SECONDS_PER_VERTEX_STEP * config.refine_iterations * n_frames
-            * config.n_patches * config.mesh_resolution**2)
+    return (REFINE_SECONDS_PER_VERTEX_STEP * config.refine.steps * n_frames
+            * config.model.n_patches * config.outputs.mesh_resolution**2)
 
 
 @dataclass
@@ -73,8 +73,8 @@ def _save_npz(path: Path, **arrays: np.ndarray) -> None:
 
 def quality_settings(config: SolverConfig) -> QualitySettings:
     """The quality report's settings with the config's thresholds."""
-    return QualitySettings(frame_check=config.quality_strain_check,
-                           frame_poor=config.quality_strain_poor)
+    return QualitySettings(frame_check=config.quality.strain_check,
+                           frame_poor=config.quality.strain_poor)
 
 
 def _dense_surface(grid: np.ndarray, patch_ok: np.ndarray, dense: int = 40) -> list[np.ndarray]:
@@ -97,7 +97,7 @@ class PreparedInput:
 
     frames are the kept input (user coordinates, at most max_input_points a
     frame); normalised the same frames centred and scaled (solver.optimize) and
-    rigidly pre-aligned (solver.align) when config.align_frames; rotations (T, 3, 3)
+    rigidly pre-aligned (solver.align) when config.start.align_frames; rotations (T, 3, 3)
     and translations (T, 3) that alignment, or None.
     """
 
@@ -121,32 +121,32 @@ def prepare_training(
     dev = resolve_device(device or config.device)
     _seed_everything(config.seed)
     notes: list[str] = []
-    precision = resolve_precision(config.precision, dev)
-    if precision != config.precision:
-        notes.append(f"precision {config.precision}: {precision} on this {dev.type}")
-        config = replace(config, precision=precision)
+    precision = resolve_precision(config.schedule.precision, dev)
+    if precision != config.schedule.precision:
+        notes.append(f"precision {config.schedule.precision}: {precision} on this {dev.type}")
+        config = config.replace({"schedule.precision": precision})
     steps = effective_iterations(config, len(frames))
-    if steps != config.iterations:
-        notes.append(f"{steps} iterations instead of {config.iterations}: at least "
-                     f"{config.iterations_per_frame} per frame for {len(frames)} frames")
-        config = replace(config, iterations=steps)
+    if steps != config.schedule.iterations:
+        notes.append(f"{steps} iterations instead of {config.schedule.iterations}: at least "
+                     f"{config.schedule.iterations_per_frame} per frame for {len(frames)} frames")
+        config = config.replace({"schedule.iterations": steps})
     window_end = effective_window_end(config, len(frames))
-    if window_end != config.progressive_end:
+    if window_end != config.progressive.end:
         notes.append(f"the window covers all {len(frames)} frames at {window_end:.1%} of the "
-                     f"steps: one more frame every {config.progressive_frame_steps} steps")
-        config = replace(config, progressive_end=window_end)
+                     f"steps: one more frame every {config.progressive.frame_steps} steps")
+        config = config.replace({"progressive.end": window_end})
     rng = np.random.default_rng(config.seed)
     kept = []
     for k, frame in enumerate(frames):
-        if len(frame) > config.max_input_points:
-            idx = np.sort(rng.choice(len(frame), config.max_input_points, replace=False))
+        if len(frame) > config.input.max_points:
+            idx = np.sort(rng.choice(len(frame), config.input.max_points, replace=False))
             frame = frame[idx]
-            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
+            notes.append(f"frame {k}: subsampled to {config.input.max_points} points")
         kept.append(np.ascontiguousarray(frame, dtype=np.float32))
     frames = kept
     normalised, centre, scale = normalise_frames(frames)
     rotations = translations = None
-    if config.align_frames:
+    if config.start.align_frames:
         rotations, translations = align_sequence(normalised, seed=config.seed)
         normalised = [apply_rigid(f, r, t).astype(np.float32)
                       for f, r, t in zip(normalised, rotations, translations, strict=True)]
@@ -188,7 +188,7 @@ class _Attempts:
     """Training attempts of one run, the best kept by its quality report.
 
     Attempt 0 trains with config.seed; attempt k > 0 (after a poor report,
-    up to config.recovery_attempts) with `seed_of(k)`. outdir/attempts.json
+    up to config.quality.recovery_attempts) with `seed_of(k)`. outdir/attempts.json
     lists the finished attempts and outdir/best_attempt.pt holds the best
     one's model while another trains, so a resumed run goes on where it was.
     """
@@ -217,7 +217,7 @@ class _Attempts:
         return attempt_seed(self.prepared.config.seed, k)
 
     def _trainer(self, k: int) -> Trainer:
-        config = replace(self.prepared.config, seed=self.seed_of(k))
+        config = self.prepared.config.replace({"seed": self.seed_of(k)})
         _seed_everything(config.seed)
         return Trainer(self.prepared.normalised, config, self.prepared.device)
 
@@ -242,7 +242,7 @@ class _Attempts:
                 trainer.load(self.checkpoint)
                 self.notes.append(f"resumed from iteration {trainer.state.iteration}")
         self.clock = StepClock.for_config(trainer.config, start=trainer.state.iteration)
-        skipping = trainer.config.skip_dead_encoder
+        skipping = trainer.config.schedule.skip_dead_encoder
 
         def timed(iteration: int, losses: dict[str, float], elapsed: float) -> None:
             encoder_on = skipping and trainer.state.encoder_constant_from is None
@@ -292,7 +292,7 @@ def run_reconstruction(
         frames: T arrays (N_k, 3), user coordinates.
         config: from solver.config.make_config.
         outdir: created if missing.
-        progress: called with `Progress` every config.log_every iterations.
+        progress: called with `Progress` every config.outputs.log_every iterations.
         should_stop: checked between steps; True writes a checkpoint and
             raises Cancelled.
         resume: continue from outdir/checkpoint.pt when it exists.
@@ -318,11 +318,11 @@ def run_reconstruction(
     centre, scale = prepared.centre, prepared.scale
     rotations, translations = prepared.rotations, prepared.translations
 
-    refining = config.refine_iterations
+    refining = config.refine.steps
     train_share = OPTIMISING_SHARE * (1 - REFINING_SHARE if refining else 1.0)
     refine_prior = refine_seconds_prior(config, len(frames))
 
-    steps = config.iterations  # of one attempt (already effective)
+    steps = config.schedule.iterations  # of one attempt (already effective)
     # Attempt k (a restart after a poor quality report) is reported after the
     # earlier attempts' steps; its fraction of the progress fills what is left.
     offset, span, total = 0.0, 1.0, total_steps(config, len(frames))  # set per attempt
@@ -348,7 +348,7 @@ def run_reconstruction(
                             train_share * iteration / steps, losses, eta)
 
         outcome = attempts.train(on_log, should_stop)
-        if outcome.verdict != "poor" or k >= config.recovery_attempts:
+        if outcome.verdict != "poor" or k >= config.quality.recovery_attempts:
             break
         notes.append(f"attempt {k + 1} (seed {outcome.seed}) judged poor by its quality report "
                      f"(seam strain {outcome.score:.3f}): trained again from seed "
@@ -378,10 +378,10 @@ def run_reconstruction(
                             train_share + OPTIMISING_SHARE * REFINING_SHARE * step / refining,
                             {f"refine_{k}": v for k, v in losses.items()}, eta)
 
-        settings = RefineSettings(iterations=refining, alpha_metric=config.refine_alpha_metric,
-                                  alpha_smooth=config.refine_alpha_smooth)
+        settings = RefineSettings(iterations=refining, alpha_metric=config.refine.alpha_metric,
+                                  alpha_smooth=config.refine.alpha_smooth)
         refined = refine_surface(grid, frames, patch_ok, scale, settings, seed=config.seed,
-                                 on_log=on_refine_log, log_every=config.log_every,
+                                 on_log=on_refine_log, log_every=config.outputs.log_every,
                                  should_stop=should_stop)
         grid = refined.grid
         uv, patch = recon.scoring_uv(patch_ok)

@@ -76,38 +76,40 @@ def estimate(config: SolverConfig, n_frames: int, points_per_frame: int) -> Budg
     """The Budget of `config` on n_frames frames of (at most) points_per_frame points."""
     if n_frames < 1 or points_per_frame < 1:
         raise ValueError(f"need frames and points, got {n_frames} x {points_per_frame}")
-    kept = min(points_per_frame, config.max_input_points)
+    kept = min(points_per_frame, config.input.max_points)
     surface = has_surface(config.method)
-    batch = 2 * config.pairs_per_step
-    atlas = max(config.atlas_points, config.late_atlas_points or 0)
-    copies = config.rigid_copies if config.alpha_rigid > 0 and config.rigid_copies > 1 else 1
-    decoder_sizes = [2 + config.code_size, *config.decoder_widths, 3]
-    encoder_sizes = [3, *config.encoder_widths, config.code_size]
-    hidden = sum(config.decoder_widths) + 3
+    batch = 2 * config.sampling.pairs_per_step
+    atlas = max(config.sampling.atlas_points, config.sampling.late_atlas_points or 0)
+    losses = config.losses
+    copies = losses.rigid_copies if losses.alpha_rigid > 0 and losses.rigid_copies > 1 else 1
+    decoder_sizes = [2 + config.model.code_size, *config.model.decoder_widths, 3]
+    encoder_sizes = [3, *config.model.encoder_widths, config.model.code_size]
+    hidden = sum(config.model.decoder_widths) + 3
     chunk = math.ceil(n_frames / max(1, n_frames // 16))  # frames decoded at once
     parts = {
         "runtime": RUNTIME_BYTES,
         "frames": n_frames * FRAME_BYTES,
         "input": int(n_frames * kept * 3 * FLOAT * INPUT_COPIES),
         "decoder activations": int(batch * copies * atlas * hidden * FLOAT * DECODER_COPIES),
-        "encoder activations": int(batch * copies * config.points_per_frame
+        "encoder activations": int(batch * copies * config.sampling.points_per_frame
                                    * sum(encoder_sizes) * FLOAT * ENCODER_COPIES),
-        "chamfer matrix": int(batch * atlas * config.points_per_frame * FLOAT * CHAMFER_COPIES),
-        "weights": int((decoder_parameters(config) + n_frames * config.code_size)
+        "chamfer matrix": int(batch * atlas * config.sampling.points_per_frame * FLOAT
+                              * CHAMFER_COPIES),
+        "weights": int((decoder_parameters(config) + n_frames * config.model.code_size)
                        * FLOAT * WEIGHT_COPIES),
     }
     if surface:
-        vertices = config.n_patches * config.mesh_resolution**2
+        vertices = config.model.n_patches * config.outputs.mesh_resolution**2
         parts["surface grids"] = int(n_frames * vertices * 3 * FLOAT * GRID_COPIES)
-        parts["scoring samples"] = int(n_frames * config.eval_points * 3 * FLOAT
+        parts["scoring samples"] = int(n_frames * config.outputs.eval_points * 3 * FLOAT
                                        * EVAL_COPIES)
-        parts["decoding"] = int(chunk * max(vertices, config.eval_points)
+        parts["decoding"] = int(chunk * max(vertices, config.outputs.eval_points)
                                 * hidden * FLOAT * DECODING_COPIES)
     macs = batch * copies * (atlas * _layer_macs(decoder_sizes)
-                             + config.points_per_frame * _layer_macs(encoder_sizes))
-    macs += batch * config.metric_points * _layer_macs(decoder_sizes) * 2  # the Jacobian
+                             + config.sampling.points_per_frame * _layer_macs(encoder_sizes))
+    macs += batch * config.sampling.metric_points * _layer_macs(decoder_sizes) * 2  # the Jacobian
     step_s = STEP_OVERHEAD_S + STEP_S_PER_GFLOP * macs / 1e9
     steps = effective_iterations(config, n_frames)  # one attempt: a run not mended
-    steps += config.refine_iterations if surface else 0
+    steps += config.refine.steps if surface else 0
     return Budget(peak_bytes=int(sum(parts.values())), step_s=step_s,
                   seconds=step_s * steps, parts=parts)

@@ -34,13 +34,13 @@ def add_reconstruct_command(subparsers: argparse._SubParsersAction) -> None:
         if spec["type"] == "bool":
             tun.add_argument(flag, dest=name, default=None,
                              type=lambda s: s.lower() in ("1", "true", "yes", "on"),
-                             metavar="BOOL", help=f"{spec['help']} (default {spec['default']})")
+                             metavar="BOOL", help=f"{spec['description']} (default {spec['default']})")
         elif spec["type"].startswith("list"):
             tun.add_argument(flag, dest=name, default=None, nargs="+",
-                             help=f"{spec['help']} (default {spec['default']})")
+                             help=f"{spec['description']} (default {spec['default']})")
         else:
             tun.add_argument(flag, dest=name, default=None,
-                             help=f"{spec['help']} (default {spec['default']})")
+                             help=f"{spec['description']} (default {spec['default']})")
     p.set_defaults(handler=_run_reconstruct)
 
 
@@ -55,7 +55,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     overrides = {name: getattr(args, name) for name in parameter_schema()
                  if getattr(args, name) is not None}
     try:
-        config = make_config(args.method, args.preset, **overrides)
+        config = make_config(args.method, args.preset, overrides)
         sequence = load_sequence(Path(args.input))
     except (ValueError, SequenceError) as exc:
         print(f"tcsr reconstruct: error: {exc}", file=sys.stderr)
@@ -68,7 +68,7 @@ def _run_reconstruct(args: argparse.Namespace) -> int:
     # The bar shows the solver's own estimate of the time left (solver.eta),
     # which knows that late steps cost more, rather than tqdm's average rate.
     bar = None if args.quiet else tqdm(
-        total=config.iterations, unit="it", dynamic_ncols=True,
+        total=config.schedule.iterations, unit="it", dynamic_ncols=True,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")
 
     def progress(p: Progress) -> None:

@@ -62,15 +62,16 @@ class StepClock:
     def for_config(cls, config, start: int = 0, clock=time.monotonic) -> StepClock:
         """A clock for one attempt of a SolverConfig (its iterations and
         precision already resolved, as solver.api.prepare_training does)."""
-        steps = config.iterations
-        if config.late_atlas_points and config.late_atlas_points != config.atlas_points:
-            late_from = min(steps, int(-(-config.late_from * steps // 1)))
-            extra = config.late_atlas_points / max(config.atlas_points, 1) - 1
-            per_unit = LATE_STEP_COST.get(config.precision, LATE_STEP_COST["float32"])
+        steps = config.schedule.iterations
+        sampling = config.sampling
+        if sampling.late_atlas_points and sampling.late_atlas_points != sampling.atlas_points:
+            late_from = min(steps, int(-(-sampling.late_from * steps // 1)))
+            extra = config.sampling.late_atlas_points / max(config.sampling.atlas_points, 1) - 1
+            per_unit = LATE_STEP_COST.get(config.schedule.precision, LATE_STEP_COST["float32"])
             ratio = max(1.0 + per_unit * extra, 0.1)
         else:
             late_from, ratio = steps, 1.0
-        skip = min(EXPECTED_ENCODER_SKIP, late_from) if config.skip_dead_encoder else 0
+        skip = min(EXPECTED_ENCODER_SKIP, late_from) if config.schedule.skip_dead_encoder else 0
         return cls(steps, late_from, ratio, skip, start, clock)
 
     def tick(self, step: int, encoder_on: bool = False) -> float | None:

@@ -86,19 +86,15 @@ class AtlasDecoder(nn.Module):
         self.centre = nn.Parameter(torch.zeros(n_patches, 1, 3))
         self.reset_parameters()
 
-    def reset_parameters(self, code_gain: float = 1.0, output_gain: float = 1.0,
-                         uv_gain: float = 1.0) -> None:
-        """PyTorch's default Linear initialisation, per patch; the code's weights,
-        the last layer's and the UV weights scaled by the gains (0 code gain:
-        every frame starts with the same atlas). The UV weights' default bound
+    def reset_parameters(self, output_gain: float = 1.0, uv_gain: float = 1.0) -> None:
+        """PyTorch's default Linear initialisation, per patch; the last layer's and
+        the UV weights scaled by the gains. The UV weights' default bound
         is that of the concatenated input (u, v, code), 1 / sqrt(2 + C): small,
-        so with uv_gain 1 the patches stay nearly affine in (u, v)
-        (docs/SOLVER.md, seventh round)."""
+        so with uv_gain 1 the patches stay nearly affine in (u, v)."""
         bound = uv_gain / math.sqrt(2 + self.code_to_bias.in_features)
         nn.init.uniform_(self.uv_weight, -bound, bound)
         with torch.no_grad():
             self.code_to_bias.reset_parameters()
-            self.code_to_bias.weight.mul_(code_gain)
         for k, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             bound = 1.0 / math.sqrt(weight.shape[1])
             if k == len(self.weights) - 1:

@@ -23,7 +23,6 @@ from solver.losses import (
     metric_consistency,
     metric_tensor,
     rigid_target_loss,
-    total_area,
 )
 from solver.model import AtlasModel, initial_patches
 from solver.nearest import FrameNeighbours, cloud_motion
@@ -32,6 +31,8 @@ from solver.schedule import FrameSampler
 
 # The dead-encoder check (`Trainer._check_encoder`): every this many steps, on up
 # to this many points of each frame, this many dead checks in a row.
+JUMP_FACTOR = 3.0  # the jump hinge's allowance: a move beyond this x the clouds' own motion
+RIGID_MAX_TRANSLATION = 0.2  # L_rigid's copies move by at most this (normalised units)
 DEAD_CHECK_EVERY = 100
 DEAD_CHECK_POINTS = 1000
 DEAD_CHECKS = 3
@@ -87,8 +88,9 @@ def normalise_frames(
 
 def build_model(config: SolverConfig, n_frames: int) -> AtlasModel:
     return AtlasModel(
-        config.n_patches, config.code_size, config.encoder_widths, config.decoder_widths,
-        n_frames=n_frames if config.frame_offsets else 0,
+        config.model.n_patches, config.model.code_size, config.model.encoder_widths,
+        config.model.decoder_widths,
+        n_frames=n_frames if config.model.frame_offsets else 0,
     )
 
 
@@ -104,44 +106,42 @@ class Trainer:
     def __init__(self, frames: list[np.ndarray], config: SolverConfig, device: torch.device):
         self.config = config
         self.device = device
-        self.precision = resolve_precision(config.precision, device)
+        self.precision = resolve_precision(config.schedule.precision, device)
         torch.manual_seed(config.seed)
         self.model = build_model(config, len(frames))
-        self.model.decoder.reset_parameters(config.code_gain, config.output_gain,
-                                            config.uv_gain)
-        if config.place_patches:
+        self.model.decoder.reset_parameters(output_gain=config.model.output_gain,
+                                            uv_gain=config.model.uv_gain)
+        if config.start.place_patches:
             middle = frames[len(frames) // 2]
-            centres, axes = initial_patches(middle, config.n_patches, config.seed,
-                                            geodesic=config.geodesic_patches)
+            centres, axes = initial_patches(middle, config.model.n_patches, config.seed,
+                                            geodesic=config.start.geodesic_patches)
             self.model.decoder.place_patches(torch.from_numpy(centres), torch.from_numpy(axes))
         self.model = self.model.to(device)
         offsets = [self.model.frame_offsets]
         others = [p for name, p in self.model.named_parameters() if name != "frame_offsets"]
         self.optimiser = torch.optim.Adam(
-            [{"params": others, "scale": 1.0},
-             {"params": offsets, "scale": config.frame_offset_lr_scale}],
-            lr=config.learning_rate,
+            [{"params": others}, {"params": offsets}],
+            lr=config.schedule.learning_rate,
             # One kernel per operation over all the tensors (the default on GPUs):
             # on the CPU too the same numbers as the per-tensor loop, and cheaper.
             foreach=True,
         )
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
-        self.neighbours = FrameNeighbours(self.frames) if config.dense_nearest else None
-        # The jump hinge's allowance for frames i, j: jump_factor x the clouds'
+        self.neighbours = FrameNeighbours(self.frames) if config.sampling.dense_nearest else None
+        # The jump hinge's allowance for frames i, j: JUMP_FACTOR x the clouds'
         # motion summed from i to j (path[k] = motion from frame 0 to frame k).
         self.motion_path = None
-        if config.alpha_jump > 0:
+        if config.losses.alpha_jump > 0:
             motion = cloud_motion(frames)
             self.motion_path = np.concatenate([[0.0], np.cumsum(motion)])
         self.sampler = FrameSampler(
             len(frames),
-            delta=config.delta,
-            mode=config.pair_sampling,
-            progressive=config.progressive,
-            initial=config.progressive_initial_frames,
-            start=config.progressive_start,
-            end=config.progressive_end,
+            delta=config.losses.delta,
+            progressive=config.progressive.enabled,
+            initial=config.progressive.initial_frames,
+            start=config.progressive.start,
+            end=config.progressive.end,
         )
         self.rng = np.random.default_rng(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
@@ -150,19 +150,20 @@ class Trainer:
     # -- one step -----------------------------------------------------------
     def low_precision(self) -> torch.autocast:
         """The encoder's and decoder's matrix products in bfloat16 when
-        config.precision says so (the losses stay in float32); else a no-op.
+        config.schedule.precision says so (the losses stay in float32); else a no-op.
         Training only: `Reconstruction` samples and projects in float32."""
         return torch.autocast(self.device.type, dtype=torch.bfloat16,
                               enabled=self.precision == "bfloat16")
 
     def learning_rate(self, iteration: int) -> float:
-        drops = sum(iteration >= f * self.config.iterations for f in self.config.lr_drops)
-        return self.config.learning_rate * 0.1**drops
+        schedule = self.config.schedule
+        drops = sum(iteration >= f * schedule.iterations for f in schedule.lr_drops)
+        return schedule.learning_rate * 0.1**drops
 
     def draw_points(self, frame_ids: np.ndarray) -> torch.Tensor:
         """(B, N, 3) random input points of the given frames (with replacement
         only where a frame has fewer than points_per_frame)."""
-        n = self.config.points_per_frame
+        n = self.config.sampling.points_per_frame
         out = []
         for k in frame_ids:
             cloud = self.frames[int(k)]
@@ -177,27 +178,28 @@ class Trainer:
         """One optimisation step; returns its losses (total, chamfer and the terms
         in use: metric, rigid, dsr), scalars in normalised units."""
         cfg = self.config
-        if (cfg.skip_dead_encoder and self.state.encoder_constant_from is None
+        if (cfg.schedule.skip_dead_encoder and self.state.encoder_constant_from is None
                 and self.state.iteration % DEAD_CHECK_EVERY == 0 and self.state.iteration):
             self._check_encoder()
-        progress = self.state.iteration / max(cfg.iterations, 1)
-        pairs = self.sampler.pairs(progress, cfg.pairs_per_step, self.rng)
+        progress = self.state.iteration / max(cfg.schedule.iterations, 1)
+        pairs = self.sampler.pairs(progress, cfg.sampling.pairs_per_step, self.rng)
         frame_ids = pairs.reshape(-1)  # i0, j0, i1, j1, ...
         self._warm_start_offsets(frame_ids)
         points = self.draw_points(frame_ids)  # (B, N, 3)
         batch = points.shape[0]
-        n_atlas = cfg.late_atlas_points if cfg.late_atlas_points and progress >= cfg.late_from \
-            else cfg.atlas_points
-        per_patch = max(n_atlas // cfg.n_patches, 1)
-        uv = torch.rand(cfg.n_patches, per_patch, 2, generator=self.generator).to(self.device)
+        sampling = cfg.sampling
+        late = sampling.late_atlas_points and progress >= sampling.late_from
+        n_atlas = sampling.late_atlas_points if late else sampling.atlas_points
+        per_patch = max(n_atlas // cfg.model.n_patches, 1)
+        uv = torch.rand(cfg.model.n_patches, per_patch, 2, generator=self.generator).to(self.device)
 
-        use_rigid = cfg.alpha_rigid > 0 and cfg.rigid_copies > 1
-        need_metric = cfg.method == "dsr" or cfg.alpha_mc > 0 or cfg.target_area is not None
+        use_rigid = cfg.losses.alpha_rigid > 0 and cfg.losses.rigid_copies > 1
+        need_metric = cfg.method == "dsr" or cfg.losses.alpha_mc > 0
         ids = torch.as_tensor(frame_ids, device=self.device)
         # The Jacobian costs two more passes per point: metric_points carries it on
         # the first UV points of each patch only.
-        metric_per_patch = max(cfg.metric_points // cfg.n_patches, 1) if cfg.metric_points \
-            else None
+        metric_per_patch = (max(sampling.metric_points // cfg.model.n_patches, 1)
+                            if sampling.metric_points else None)
         with self.low_precision():
             codes = self.model.codes(points, ids)
             surface, jac = self.model.decoder(uv, codes, jacobian=need_metric,
@@ -211,29 +213,27 @@ class Trainer:
         total = loss_cd
         losses = {"chamfer": loss_cd}
         if self.motion_path is not None:
-            allowance = cfg.jump_factor * np.abs(self.motion_path[pairs[:, 1]]
+            allowance = JUMP_FACTOR * np.abs(self.motion_path[pairs[:, 1]]
                                                  - self.motion_path[pairs[:, 0]])
             loss_jump = jump_hinge(flat[0::2], flat[1::2],
                                    torch.as_tensor(allowance, dtype=flat.dtype,
                                                    device=self.device))
-            total = total + cfg.alpha_jump * loss_jump
+            total = total + cfg.losses.alpha_jump * loss_jump
             losses["jump"] = loss_jump
         if need_metric:
             efg = metric_tensor(jac)  # (B, P, n, 3)
-            if cfg.alpha_mc > 0:
+            if cfg.losses.alpha_mc > 0:
                 loss_mc = metric_consistency(efg[0::2], efg[1::2])
-                total = total + cfg.alpha_mc * loss_mc
+                total = total + cfg.losses.alpha_mc * loss_mc
                 losses["metric"] = loss_mc
             if cfg.method == "dsr":
                 loss_dsr = dsr_distortion(efg)
-                if cfg.target_area is not None:
-                    loss_dsr = loss_dsr + ((total_area(efg) - cfg.target_area) ** 2).mean()
-                total = total + cfg.alpha_dsr * loss_dsr
+                total = total + cfg.losses.alpha_dsr * loss_dsr
                 losses["dsr"] = loss_dsr
         if use_rigid:
-            copies = cfg.rigid_copies - 1
+            copies = cfg.losses.rigid_copies - 1
             rot, trans = random_rigid(
-                batch * copies, cfg.rigid_max_translation, self.generator, self.device
+                batch * copies, RIGID_MAX_TRANSLATION, self.generator, self.device
             )
             rot = rot.view(batch, copies, 3, 3)
             trans = trans.view(batch, copies, 1, 3)
@@ -249,11 +249,11 @@ class Trainer:
                 anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
             target = torch.einsum("bmj,bokj->bomk", anchor.detach(), rot) + trans
             loss_rigid = rigid_target_loss(moved_surface, target)
-            total = total + cfg.alpha_rigid * loss_rigid
+            total = total + cfg.losses.alpha_rigid * loss_rigid
             losses["rigid"] = loss_rigid
 
         for group in self.optimiser.param_groups:
-            group["lr"] = self.learning_rate(self.state.iteration) * group["scale"]
+            group["lr"] = self.learning_rate(self.state.iteration)
         self.optimiser.zero_grad(set_to_none=True)
         total.backward()
         self.optimiser.step()
@@ -300,7 +300,7 @@ class Trainer:
         should_stop: Callable[[], bool] | None = None,
         checkpoint_path: Path | None = None,
     ) -> TrainingState:
-        """Optimise until config.iterations; logs every config.log_every steps.
+        """Optimise until config.schedule.iterations; logs every config.outputs.log_every steps.
 
         on_log(iteration, mean losses since the last log, elapsed seconds).
         """
@@ -309,7 +309,7 @@ class Trainer:
         started = time.monotonic() - self.state.elapsed_s
         sums: dict[str, float] = {}
         count = 0
-        while self.state.iteration < cfg.iterations:
+        while self.state.iteration < cfg.schedule.iterations:
             if should_stop is not None and should_stop():
                 self.state.elapsed_s = time.monotonic() - started
                 if checkpoint_path is not None:
@@ -320,7 +320,7 @@ class Trainer:
                 sums[k] = sums.get(k, 0.0) + v
             count += 1
             it = self.state.iteration
-            if it % cfg.log_every == 0 or it == cfg.iterations:
+            if it % cfg.outputs.log_every == 0 or it == cfg.schedule.iterations:
                 self.state.elapsed_s = time.monotonic() - started
                 mean = {k: v / count for k, v in sums.items()}
                 self.state.history.append(
@@ -331,7 +331,7 @@ class Trainer:
                     on_log(it, mean, self.state.elapsed_s)
             if (
                 checkpoint_path is not None
-                and time.monotonic() - last_checkpoint >= cfg.checkpoint_every_s
+                and time.monotonic() - last_checkpoint >= cfg.outputs.checkpoint_every_s
             ):
                 self.state.elapsed_s = time.monotonic() - started
                 self.save(checkpoint_path)
@@ -357,13 +357,12 @@ class Trainer:
     def load(self, path: Path) -> None:
         """Restore a checkpoint written by `save` for the same sequence and model."""
         payload = torch.load(path, map_location=self.device, weights_only=False)
-        saved = payload["config"]
-        for key in ("n_patches", "code_size", "encoder_widths", "decoder_widths", "method"):
-            mine = self.config.to_dict()[key]
-            if saved[key] != mine:
-                raise ValueError(
-                    f"checkpoint {path} was made with {key}={saved[key]!r}, not {mine!r}"
-                )
+        saved = SolverConfig.from_dict(payload["config"])
+        for key in ("model.n_patches", "model.code_size", "model.encoder_widths",
+                    "model.decoder_widths", "method"):
+            if saved.get(key) != self.config.get(key):
+                raise ValueError(f"checkpoint {path} was made with {key}={saved.get(key)!r}, "
+                                 f"not {self.config.get(key)!r}")
         if len(payload["sampler"]["counts"]) != len(self.frames):
             raise ValueError(f"checkpoint {path} was made for another sequence")
         self.model.load_state_dict(payload["model"])

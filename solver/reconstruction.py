@@ -13,6 +13,8 @@ from solver.losses import determinant, metric_tensor
 from solver.model import AtlasModel
 from solver.uv import dense_uv, grid_uv, regular_uv_points, scoring_uv
 
+COLLAPSE_RATIO = 1e-3  # EVALUATION.md: a patch below this share of the mean det g is collapsed
+
 
 class Reconstruction:
     """The atlas of every frame of a sequence.
@@ -56,7 +58,7 @@ class Reconstruction:
         """(T, C): each frame's code, the mean over `draws` random subsets of
         points_per_frame points (as in training), fixed by the seed."""
         gen = torch.Generator().manual_seed(self.config.seed + 1)
-        n = self.config.points_per_frame
+        n = self.config.sampling.points_per_frame
         codes = []
         for k, frame in enumerate(frames):
             cloud = torch.from_numpy(frame)
@@ -100,19 +102,19 @@ class Reconstruction:
 
     def patch_ok(self, n_uv: int = 400) -> np.ndarray:
         """(P,) bool: False for patches collapsed in any frame (EVALUATION.md:
-        mean det g below collapse_ratio times the mean over all patches)."""
+        mean det g below COLLAPSE_RATIO times the mean over all patches)."""
         uv = regular_uv_points(n_uv, np.random.default_rng(self.config.seed), rounds=50)
         uv = np.broadcast_to(uv, (self.model.n_patches, n_uv, 2))
         _, det = self.evaluate(uv, jacobian=True)
         mean = det.mean(axis=2)  # (T, P)
-        collapsed = mean < self.config.collapse_ratio * mean.mean(axis=1, keepdims=True)
+        collapsed = mean < COLLAPSE_RATIO * mean.mean(axis=1, keepdims=True)
         return ~collapsed.any(axis=0)
 
     def scoring_uv(self, patch_ok: np.ndarray, total: int | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
         """The EVALUATION.md sample's uv (M, 2) float32 and patch (M,) int16
         (solver.uv.scoring_uv with this run's eval_points and seed)."""
-        return scoring_uv(self.model.n_patches, patch_ok, total or self.config.eval_points,
+        return scoring_uv(self.model.n_patches, patch_ok, total or self.config.outputs.eval_points,
                           seed=self.config.seed)
 
     def scoring_sample(
@@ -120,7 +122,7 @@ class Reconstruction:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The EVALUATION.md sample: points (T, M, 3) user coordinates, uv (M, 2),
         patch (M,) int16; row m is the same atlas point in every frame."""
-        total = total or self.config.eval_points
+        total = total or self.config.outputs.eval_points
         uv, patch = self.scoring_uv(patch_ok, total)
         # One evaluation: every patch at the first `width` points of the set,
         # then each row picks its own patch and slot.
@@ -137,7 +139,7 @@ class Reconstruction:
 
     def surface_grid(self, resolution: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """grid (T, P, R, R, 3) user coordinates (u along axis 2) and uv_axis (R,)."""
-        axis = grid_uv(resolution or self.config.mesh_resolution)
+        axis = grid_uv(resolution or self.config.outputs.mesh_resolution)
         u, v = np.meshgrid(axis, axis, indexing="ij")
         uv = np.stack([u, v], axis=-1).reshape(1, -1, 2)
         uv = np.broadcast_to(uv, (self.model.n_patches, uv.shape[1], 2))

@@ -15,8 +15,8 @@ from test_service_support import TCSR, TOKENS, Server, base_env, sample_upload
 from service.client import ApiError, Client
 
 pytestmark = pytest.mark.server
-NRICP = {"nricp_source_points": 150, "nricp_neighbours": 6, "eval_points": 300,
-         "max_input_points": 300}
+NRICP = {"nricp.source_points": 150, "nricp.neighbours": 6, "outputs.eval_points": 300,
+         "input.max_points": 300}
 
 
 @pytest.fixture(scope="module")
@@ -97,9 +97,10 @@ def test_a_baseline_that_learns_nothing_says_so(server, tmp_path) -> None:
     points, _, _ = sample_upload(tmp_path, "walker", n_frames=3, n_points=250)
     with Client(server.url, TOKENS["alice"], retries=2) as alice:
         still = alice.submit(points, method="cc", name="cc, one step",
-                             params={"iterations": 1, "points_per_frame": 50, "code_size": 8,
-                                     "encoder_widths": [8, 16], "decoder_widths": [16],
-                                     "eval_points": 200})
+                             params={"schedule.iterations": 1, "sampling.points_per_frame": 50,
+                                     "model.code_size": 8,
+                                     "model.encoder_widths": [8, 16], "model.decoder_widths": [16],
+                                     "outputs.eval_points": 200})
         moving = alice.submit(points, method="nricp", params=NRICP)
         still = alice.wait(still["id"], timeout=120)
         moving = alice.wait(moving["id"], timeout=120)

@@ -60,7 +60,7 @@ def finished(server, alice, tmp_path_factory):
     """A sample job run to the end, with the progress seen on the way."""
     tmp = tmp_path_factory.mktemp("upload")
     points, gt, sample = sample_upload(tmp, "sheet", n_frames=4, n_points=400)
-    job = alice.submit(points, ground_truth=gt, params={**TINY, "iterations": 300},
+    job = alice.submit(points, ground_truth=gt, params={**TINY, "schedule.iterations": 300},
                        name="e2e")
     assert job["status"] == "queued" and job["progress"] == 0
     seen: list[dict] = []
@@ -162,7 +162,7 @@ def test_correspondences_follow_the_ground_truth(finished, alice, tmp_path) -> N
 
 
 def test_assets_not_ready_answer_404_with_reason(server, alice) -> None:
-    job = alice.submit_sample("sheet", params={**TINY, "iterations": 100000},
+    job = alice.submit_sample("sheet", params={**TINY, "schedule.iterations": 100000},
                               sample_options={"n_frames": 3, "n_points": 300})
     try:
         with pytest.raises(ApiError) as err:
@@ -175,7 +175,7 @@ def test_assets_not_ready_answer_404_with_reason(server, alice) -> None:
 
 def test_cancel_stops_a_running_job_and_restart_resumes_it(alice, tmp_path) -> None:
     total = 700
-    job = alice.submit_sample("cylinder", params={**TINY, "iterations": total},
+    job = alice.submit_sample("cylinder", params={**TINY, "schedule.iterations": total},
                               sample_options={"n_frames": 3, "n_points": 300})
     wait_iterating(alice, job["id"], 20)
     alice.cancel(job["id"])
@@ -201,7 +201,7 @@ def test_cancel_stops_a_running_job_and_restart_resumes_it(alice, tmp_path) -> N
 def test_info_counts_the_queued_jobs(server, alice) -> None:
     """/info's queue_length is the number of jobs in status queued (the database), also
     while the single worker is busy and has already taken the next message."""
-    busy = alice.submit_sample("sheet", params={**TINY, "iterations": 100000},
+    busy = alice.submit_sample("sheet", params={**TINY, "schedule.iterations": 100000},
                                sample_options={"n_frames": 3, "n_points": 300})
     waiting: list[str] = []
     try:
@@ -229,8 +229,8 @@ def test_info_counts_the_queued_jobs(server, alice) -> None:
 def test_canceled_job_reports_how_long_it_ran(alice) -> None:
     """Canceled before its first progress report (log_every > iterations done), the job
     still says how long it ran: elapsed_s about finished_at - started_at, well above 0."""
-    job = alice.submit_sample("sheet", params={**TINY, "iterations": 100000,
-                                               "log_every": 100000},
+    job = alice.submit_sample("sheet", params={**TINY, "schedule.iterations": 100000,
+                                               "outputs.log_every": 100000},
                               sample_options={"n_frames": 3, "n_points": 300})
     wait_for(lambda: alice.job(job["id"])["status"] == "running", 60, "a running job")
     time.sleep(2.0)
@@ -273,12 +273,13 @@ BAD_UPLOADS = {
     "too large": ({"files": ("big.npz", b"\0" * (MAX_UPLOAD + 10))}, {}, 413),
     "far too large (refused by Content-Length)": (
         {"files": ("big.npz", b"\0" * (MAX_UPLOAD + 3 * 1024 * 1024))}, {}, 413),
-    "bad iterations": ({"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations": -5})},
-                       422),
+    "bad iterations": ({"files": ("seq.npz", GOOD)},
+                       {"params": json.dumps({"schedule.iterations": -5})}, 422),
     # 3 frames x 100,000 steps a frame is above the server's limit (the default
     # 12,000 iterations are not).
     "too many steps for its frames": (
-        {"files": ("seq.npz", GOOD)}, {"params": json.dumps({"iterations_per_frame": 100_000})},
+        {"files": ("seq.npz", GOOD)},
+        {"params": json.dumps({"schedule.iterations_per_frame": 100_000})},
         422),
     "unknown parameter": ({"files": ("seq.npz", GOOD)},
                           {"params": json.dumps({"no_such_knob": 1})}, 422),
@@ -332,8 +333,8 @@ def test_another_users_token_sees_nothing(server, finished, alice) -> None:
 def test_idempotent_submit_with_client_chosen_id(server, alice, tmp_path) -> None:
     points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
     jid = "0b0c6d2e-8f64-4c4f-9f0e-6a1d2c3b4a59"
-    first = alice.submit(points, params={**TINY, "iterations": 100000}, job_id=jid)
-    again = alice.submit(points, params={**TINY, "iterations": 100000}, job_id=jid)
+    first = alice.submit(points, params={**TINY, "schedule.iterations": 100000}, job_id=jid)
+    again = alice.submit(points, params={**TINY, "schedule.iterations": 100000}, job_id=jid)
     assert first["id"] == again["id"] == jid
     assert sum(j["id"] == jid for j in alice.jobs(limit=200)["items"]) == 1
     with Client(server.url, TOKENS["bob"], retries=0) as bob, pytest.raises(ApiError) as err:
@@ -350,7 +351,7 @@ def test_idempotent_submit_with_client_chosen_id(server, alice, tmp_path) -> Non
 def test_cli_submit_wait_status_download(server, tmp_path) -> None:
     points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
     common = ["--server", server.url, "--token", TOKENS["alice"]]
-    params = [a for k, v in {**TINY, "iterations": 60}.items()
+    params = [a for k, v in {**TINY, "schedule.iterations": 60}.items()
               for a in ("--param", f"{k}={json.dumps(v)}")]
     r = subprocess.run([TCSR, "submit", str(points), *common, *params, "--wait"],
                        capture_output=True, text=True, timeout=240, env=base_env())
@@ -406,7 +407,7 @@ def test_users_take_turns_in_the_queue(server, alice, tmp_path) -> None:
     job when all four were queued, as Bob was never served), not fourth; Alice's
     run in the order she queued them (service.jobs.fair_order)."""
     points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
-    params = {**TINY, "iterations": 40, "refine_iterations": 0}
+    params = {**TINY, "schedule.iterations": 40, "refine.steps": 0}
     with Client(server.url, TOKENS["bob"], retries=2) as bob:
         mine = [alice.submit(points, params=params, name=f"a{k}")["id"] for k in range(3)]
         theirs = bob.submit(points, params=params, name="b0")["id"]
@@ -429,7 +430,7 @@ def test_jobs_run_in_a_child_process_whose_death_the_service_survives(server, al
     would, counts a crash of its job, which a fresh child runs again from its
     checkpoint; at TCSR_MAX_CRASHES (3) the job fails with the reason. The API
     answers all along, and the next job runs."""
-    job = alice.submit_sample("cylinder", params={**TINY, "iterations": 100_000},
+    job = alice.submit_sample("cylinder", params={**TINY, "schedule.iterations": 100_000},
                               sample_options={"n_frames": 3, "n_points": 300})
     pids = []
     for _ in range(3):
@@ -448,6 +449,6 @@ def test_jobs_run_in_a_child_process_whose_death_the_service_survives(server, al
     final = wait_for(lambda: (j := alice.job(job["id"]))["status"] == "failed" and j, 60,
                      "the job to fail after three crashes")
     assert "3 times" in final["error"], final["error"]
-    after = alice.submit_sample("sheet", params={**TINY, "iterations": 30},
+    after = alice.submit_sample("sheet", params={**TINY, "schedule.iterations": 30},
                                 sample_options={"n_frames": 3, "n_points": 200})
     assert alice.wait(after["id"], timeout=180)["status"] == "succeeded"

@@ -38,7 +38,7 @@ def server(tmp_path_factory):
                    TCSR_MAX_SUBMITS_PER_MINUTE="10000")
     srv = Server(root / "data", env)
     with Client(srv.url, TOKENS["alice"]) as alice:
-        job = alice.submit_sample("sheet", params={**TINY, "iterations": 40},
+        job = alice.submit_sample("sheet", params={**TINY, "schedule.iterations": 40},
                                   sample_options={"n_frames": 3, "n_points": 200})
         srv.finished = alice.wait(job["id"], timeout=240)
     assert srv.finished["status"] == "succeeded", srv.finished["error"]
@@ -96,14 +96,15 @@ def test_no_request_gets_a_server_error_or_breaks_the_schema(server, credentials
 
 
 @pytest.mark.parametrize(("params", "named"), [
-    ('{"alpha_mc": Infinity}', "alpha_mc"),
-    ('{"learning_rate": NaN}', "learning_rate"),
-    ('{"iterations": 1e400}', "iterations"),
-    ('{"eval_points": 1000000000}', "eval_points"),
-    ('{"decoder_widths": [4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096]}', "decoder_widths"),
-    ('{"decoder_widths": [8, 8, 8, 8, 8, 8, 8, 8, 8]}', "decoder_widths"),
-    ('{"mesh_resolution": 256}', "mesh_resolution"),
-    ('{"iterations": 100000, "log_every": 1}', "log_every"),
+    ('{"losses.alpha_mc": Infinity}', "losses.alpha_mc"),
+    ('{"schedule.learning_rate": NaN}', "schedule.learning_rate"),
+    ('{"schedule.iterations": 1e400}', "schedule.iterations"),
+    ('{"outputs.eval_points": 1000000000}', "outputs.eval_points"),
+    ('{"model.decoder_widths": [4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096]}',
+     "decoder_widths"),
+    ('{"model.decoder_widths": [8, 8, 8, 8, 8, 8, 8, 8, 8]}', "model.decoder_widths"),
+    ('{"outputs.mesh_resolution": 256}', "outputs.mesh_resolution"),
+    ('{"schedule.iterations": 100000, "outputs.log_every": 1}', "outputs.log_every"),
 ])
 def test_out_of_range_parameters_get_a_422_naming_them(server, params, named) -> None:
     """Python's json reads Infinity, NaN and 1e400 (inf): none may reach the solver."""

@@ -72,7 +72,7 @@ def test_concurrent_submits_with_one_id_give_one_job(server) -> None:
         def submit(_: int, job_id: str = job_id) -> httpx.Response:
             return httpx.post(f"{server.url}/api/v1/jobs", headers=HEADERS, timeout=60,
                               files={"files": ("seq.npz", data)},
-                              data={"job_id": job_id, "params": '{"iterations": 10}'})
+                              data={"job_id": job_id, "params": '{"schedule.iterations": 10}'})
 
         with ThreadPoolExecutor(4) as pool:
             answers = list(pool.map(submit, range(4)))
@@ -171,7 +171,7 @@ def test_without_auth_only_this_machines_pages_are_served(tmp_path) -> None:
         rebound = httpx.get(f"{srv.url}/api/v1/jobs", headers={"Host": "evil.example"},
                             timeout=30)
         assert rebound.status_code == 400 and "evil.example" in rebound.json()["detail"]
-        body = {"sample": "walker", "params": {"iterations": 10}}
+        body = {"sample": "walker", "params": {"schedule.iterations": 10}}
         cross = httpx.post(f"{srv.url}/api/v1/jobs/from-sample", json=body, timeout=30,
                            headers={"Origin": "http://evil.example"})
         assert cross.status_code == 403 and "cross-site" in cross.json()["detail"], cross.text
@@ -239,7 +239,7 @@ def test_a_job_past_the_time_limit_fails_with_the_reason(tmp_path) -> None:
                                              TCSR_WORKER_SPEED="10000"))
     try:
         with Client(srv.url) as c:
-            job = c.submit_sample("sheet", params={**TINY, "iterations": 200_000},
+            job = c.submit_sample("sheet", params={**TINY, "schedule.iterations": 200_000},
                                   sample_options={"n_frames": 3, "n_points": 200})
             done = c.wait(job["id"], timeout=120)
         assert done["status"] == "failed", done
@@ -371,11 +371,11 @@ def test_a_job_that_cannot_fit_a_worker_is_refused_at_submit(tmp_path) -> None:
             return httpx.post(f"{srv.url}/api/v1/jobs", files={"files": ("seq.npz", data)},
                               data={"params": json.dumps(params)}, timeout=60)
 
-        r = submit({"mesh_resolution": 128, "n_patches": 10})
+        r = submit({"outputs.mesh_resolution": 128, "model.n_patches": 10})
         assert r.status_code == 422, r.text
         assert "GiB of memory" in r.json()["detail"] and "surface grids" in r.json()["detail"]
         assert httpx.get(f"{srv.url}/api/v1/jobs", timeout=30).json()["total"] == 0
-        r = submit({"iterations": 200_000, "log_every": 100})
+        r = submit({"schedule.iterations": 200_000, "outputs.log_every": 100})
         assert r.status_code == 422 and "time limit of 2.0 h" in r.json()["detail"], r.text
         assert submit({}).status_code == 201
         info = httpx.get(f"{srv.url}/api/v1/info", timeout=30).json()

@@ -85,8 +85,8 @@ def test_nricp_strategies_beat_no_correspondence(walker, strategy):
 def test_nricp_params_reject_bad_values():
     with pytest.raises(ValueError, match="strategy"):
         NricpParams(strategy="hungarian")
-    with pytest.raises(ValueError, match="nricp_strategy"):
-        make_config("nricp", nricp_strategy="nope")
+    with pytest.raises(ValueError, match="nricp.strategy"):
+        make_config("nricp", overrides={"nricp.strategy": "nope"})
 
 
 def test_random_triplets_are_distinct():
@@ -130,8 +130,11 @@ def test_cc_training_learns_the_known_deformations(walker):
     """The walker's frames are known deformations of each other: CC's matches
     must follow them far better than points that stay where they are."""
     gt, clouds = walker
-    config = make_config("cc", iterations=300, points_per_frame=300, code_size=32,
-                         encoder_widths=(32, 64), decoder_widths=(64, 64), log_every=10)
+    config = make_config("cc", overrides={"schedule.iterations": 300,
+                                          "sampling.points_per_frame": 300, "model.code_size": 32,
+                                          "model.encoder_widths": (32, 64),
+                                          "model.decoder_widths": (64, 64),
+                                          "outputs.log_every": 10})
     trainer = CCTrainer(clouds, config, torch.device("cpu"))
     trainer.run()
     assert trainer.iteration == 300 and len(trainer.history) == 30
@@ -142,9 +145,12 @@ def test_cc_training_learns_the_known_deformations(walker):
     still = evaluate_matches(lambda a, b, points: points, gt, n_pairs=12, seed=0)
     assert learned.sL2 < 0.6 * still.sL2, (learned.sL2, still.sL2)  # 28.6 vs 88.6 here
     # chained through the frames between (cc_window) it still follows them
-    chained = CCTrainer(clouds, make_config("cc", cc_window=1, iterations=300,
-                                            points_per_frame=300, code_size=32,
-                                            encoder_widths=(32, 64), decoder_widths=(64, 64)),
+    chained = CCTrainer(clouds, make_config("cc", overrides={"cc.window": 1,
+                                                             "schedule.iterations": 300,
+                                                             "sampling.points_per_frame": 300,
+                                                             "model.code_size": 32,
+                                                             "model.encoder_widths": (32, 64),
+                                                             "model.decoder_widths": (64, 64)}),
                         torch.device("cpu"))
     chained.run()
     assert evaluate_matches(chained.match, gt, n_pairs=12, seed=0).sL2 < 0.6 * still.sL2
@@ -169,11 +175,12 @@ def test_motion_fit_tells_tracks_that_follow_from_points_that_stay(walker):
 def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     _, clouds = walker
     frames = [(c * 2.0 + 5.0).astype(np.float32) for c in clouds]  # user units
-    extra = ({"nricp_source_points": 200, "nricp_strategy": "propagate-deform"}
+    extra = ({"nricp.source_points": 200, "nricp.strategy": "propagate-deform"}
              if method == "nricp" else
-             {"iterations": 20, "points_per_frame": 100, "code_size": 16,
-              "encoder_widths": (16, 32), "decoder_widths": (32,), "log_every": 5})
-    config = make_config(method, eval_points=150, **extra)
+             {"schedule.iterations": 20, "sampling.points_per_frame": 100, "model.code_size": 16,
+              "model.encoder_widths": (16, 32), "model.decoder_widths": (32,),
+              "outputs.log_every": 5})
+    config = make_config(method, overrides={"outputs.eval_points": 150, **extra})
     seen = []
     report = run_reconstruction(frames, config, tmp_path, progress=seen.append)
     assert report["method"] == method and report["surface"] is False
@@ -199,8 +206,9 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
 
 def test_run_baseline_cancels_and_checks_the_reference(tmp_path, walker):
     _, clouds = walker
-    config = make_config("nricp", nricp_source_points=100, eval_points=50)
+    config = make_config("nricp", overrides={"nricp.source_points": 100, "outputs.eval_points": 50})
     with pytest.raises(Cancelled):
         run_reconstruction(clouds, config, tmp_path, should_stop=lambda: True)
-    with pytest.raises(ValueError, match="reference_frame"):
-        run_reconstruction(clouds, make_config("nricp", reference_frame=9), tmp_path)
+    with pytest.raises(ValueError, match="tracking.reference_frame"):
+        run_reconstruction(clouds, make_config("nricp", overrides={"tracking.reference_frame": 9}),
+                           tmp_path)

@@ -37,13 +37,13 @@ def test_the_estimate_grows_with_the_input_and_the_parameters() -> None:
     assert base.peak_bytes == sum(base.parts.values()) > RUNTIME_BYTES
     assert estimate(config, 400, 10_000).parts["input"] == 10 * base.parts["input"]
     assert estimate(config, 40, 100_000).parts["input"] == base.parts["input"]  # subsampled
-    wide = estimate(make_config(decoder_widths=[512, 512, 512]), 40, 10_000)
+    wide = estimate(make_config(overrides={"model.decoder_widths": [512, 512, 512]}), 40, 10_000)
     assert wide.parts["decoder activations"] > base.parts["decoder activations"]
     assert wide.step_s > base.step_s
-    grid = estimate(make_config(mesh_resolution=96), 40, 10_000)
+    grid = estimate(make_config(overrides={"outputs.mesh_resolution": 96}), 40, 10_000)
     assert grid.parts["surface grids"] == 16 * base.parts["surface grids"]
     assert "surface grids" not in estimate(make_config(method="nricp"), 40, 10_000).parts
-    longer = estimate(make_config(iterations=24_000), 40, 10_000)
+    longer = estimate(make_config(overrides={"schedule.iterations": 24_000}), 40, 10_000)
     assert longer.seconds > 1.9 * base.seconds
     with pytest.raises(ValueError, match="frames and points"):
         estimate(config, 0, 100)
@@ -56,7 +56,7 @@ def test_a_real_run_stays_under_its_estimate(tmp_path: Path) -> None:
     sample = make_sample("sheet", n_frames=frames, n_points=points)
     seq = tmp_path / "seq.npz"
     np.savez(seq, points=np.stack(sample.frames).astype(np.float32))
-    params = {**TINY, "iterations": 30, "iterations_per_frame": 1}
+    params = {**TINY, "schedule.iterations": 30, "schedule.iterations_per_frame": 1}
     flags = []
     for key, value in params.items():
         flags += [f"--{key.replace('_', '-')}", *map(str, value if isinstance(value, list)
@@ -65,5 +65,5 @@ def test_a_real_run_stays_under_its_estimate(tmp_path: Path) -> None:
     measured = peak_rss([tcsr, "reconstruct", str(seq), "-o", str(tmp_path / "out"), "--quiet",
                          "--threads", "1", *flags])
     assert json.loads((tmp_path / "out" / "report.json").read_text())["iterations"] == 30
-    predicted = estimate(make_config(**params), frames, points).peak_bytes
+    predicted = estimate(make_config(overrides={**params}), frames, points).peak_bytes
     assert measured < predicted < 3 * measured, (measured / 2**20, predicted / 2**20)

@@ -86,18 +86,18 @@ def test_eta_none_before_a_step_is_timed_and_zero_at_the_end() -> None:
 
 
 def test_eta_for_the_fast_preset() -> None:
-    config = make_config("our", "fast", precision="float32")
+    config = make_config("our", "fast", {"schedule.precision": "float32"})
     clock = StepClock.for_config(config)
-    assert clock.late_from == int(config.late_from * config.iterations)
+    assert clock.late_from == int(config.sampling.late_from * config.schedule.iterations)
     assert clock.prior["late"] == pytest.approx(1 + 2 * LATE_STEP_COST["float32"])
     assert clock.encoder_skip == EXPECTED_ENCODER_SKIP and clock.phase == "encoder"
-    bf16 = StepClock.for_config(make_config("our", "fast", precision="bfloat16"))
+    bf16 = StepClock.for_config(make_config("our", "fast", {"schedule.precision": "bfloat16"}))
     assert bf16.prior["late"] < clock.prior["late"]
-    flat = StepClock.for_config(make_config("atlasnet", "fast", late_atlas_points=0,
-                                            skip_dead_encoder=False))
+    flat = StepClock.for_config(make_config("atlasnet", "fast", {
+        "sampling.late_atlas_points": 0, "schedule.skip_dead_encoder": False}))
     assert flat.late_from == flat.steps and flat.prior["late"] == 1.0
     assert flat.encoder_skip == 0 and flat.phase == "early"
-    resumed = StepClock.for_config(config, start=config.iterations - 10)
+    resumed = StepClock.for_config(config, start=config.schedule.iterations - 10)
     assert resumed.phase == "late"
 
 

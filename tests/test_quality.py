@@ -110,9 +110,11 @@ def test_frame_ranges() -> None:
     assert frame_ranges([]) == ""
 
 
-TINY = dict(n_patches=4, code_size=32, encoder_widths=(16, 32), decoder_widths=(32, 32),
-            points_per_frame=300, atlas_points=200, eval_points=400, rigid_copies=2,
-            mesh_resolution=6, log_every=5, max_input_points=600, refine_iterations=10)
+TINY = {"model.n_patches": 4, "model.code_size": 32, "model.encoder_widths": (16, 32),
+        "model.decoder_widths": (32, 32), "sampling.points_per_frame": 300,
+        "sampling.atlas_points": 200, "outputs.eval_points": 400, "losses.rigid_copies": 2,
+        "outputs.mesh_resolution": 6, "outputs.log_every": 5, "input.max_points": 600,
+        "refine.steps": 10}
 
 
 def test_a_poor_run_is_trained_again_and_the_best_attempt_kept(tmp_path) -> None:
@@ -120,8 +122,10 @@ def test_a_poor_run_is_trained_again_and_the_best_attempt_kept(tmp_path) -> None
     more times from other seeds, keeps the one with the least strain, and says
     so in the report; progress never goes back and counts every step."""
     sample = make_sample("walker", n_frames=6, n_points=600, seed=0)
-    config = make_config("our", iterations=20, recovery_attempts=2, quality_strain_check=0.0,
-                         quality_strain_poor=0.0, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 20,
+                                           "quality.recovery_attempts": 2,
+                                           "quality.strain_check": 0.0, "quality.strain_poor": 0.0,
+                                           **TINY})
     seen = []
     report = run_reconstruction(sample.frames, config, tmp_path, progress=seen.append)
     attempts = report["quality"]["attempts"]
@@ -144,7 +148,8 @@ def test_a_poor_run_is_trained_again_and_the_best_attempt_kept(tmp_path) -> None
 
 def test_a_good_run_trains_once(tmp_path) -> None:
     sample = make_sample("walker", n_frames=6, n_points=600, seed=0)
-    config = make_config("our", iterations=20, recovery_attempts=2, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 20,
+                                           "quality.recovery_attempts": 2, **TINY})
     report = run_reconstruction(sample.frames, config, tmp_path)
     assert len(report["quality"]["attempts"]) == 1
     assert report["quality"]["attempts"][0]["verdict"] != "poor"
@@ -160,7 +165,7 @@ def test_the_cli_prints_the_verdict(tmp_path) -> None:
 
     sample = make_sample("walker", n_frames=5, n_points=500, seed=1)
     source = write_sample(sample, tmp_path / "in")["npz"]
-    tiny = {**TINY, "encoder_widths": "16 32", "decoder_widths": "32 32"}
+    tiny = {**TINY, "model.encoder_widths": "16 32", "model.decoder_widths": "32 32"}
     flags = [arg for name, value in tiny.items()
              for arg in (f"--{name.replace('_', '-')}", *str(value).split())]
     tcsr = str(Path(sys.executable).with_name("tcsr"))
@@ -181,8 +186,10 @@ def test_a_run_stopped_in_its_second_attempt_resumes_there(tmp_path) -> None:
     from solver.api import Cancelled
 
     sample = make_sample("walker", n_frames=6, n_points=600, seed=0)
-    config = make_config("our", iterations=20, recovery_attempts=1, quality_strain_check=0.0,
-                         quality_strain_poor=0.0, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 20,
+                                           "quality.recovery_attempts": 1,
+                                           "quality.strain_check": 0.0, "quality.strain_poor": 0.0,
+                                           **TINY})
     whole = run_reconstruction(sample.frames, config, tmp_path / "whole")
     calls = {"n": 0}
 

@@ -117,14 +117,14 @@ def test_refinement_checks_its_inputs() -> None:
 
 
 def test_the_fast_preset_refines_and_the_baselines_do_not() -> None:
-    assert make_config("our").refine_iterations > 0
+    assert make_config("our").refine.steps > 0
     for method in ("atlasnet", "dsr", "nricp", "cc"):
-        assert make_config(method).refine_iterations == 0
-    assert make_config("atlasnet", refine_iterations=7).refine_iterations == 7
-    for bad in ({"refine_iterations": -1}, {"refine_alpha_metric": float("inf")},
-                {"refine_alpha_smooth": -1.0}):
+        assert make_config(method).refine.steps == 0
+    assert make_config("atlasnet", overrides={"refine.steps": 7}).refine.steps == 7
+    for bad in ({"refine.steps": -1}, {"refine.alpha_metric": float("inf")},
+                {"refine.alpha_smooth": -1.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
-            make_config("our", **bad)
+            make_config("our", overrides={**bad})
 
 
 def test_run_reconstruction_writes_the_refined_surface(tmp_path) -> None:
@@ -133,10 +133,12 @@ def test_run_reconstruction_writes_the_refined_surface(tmp_path) -> None:
     from solver.samples import make_sample
 
     sample = make_sample("walker", n_frames=4, n_points=500, seed=0)
-    config = make_config("our", iterations=20, n_patches=3, code_size=32,
-                         encoder_widths=(16, 32), decoder_widths=(32, 32), points_per_frame=200,
-                         atlas_points=150, eval_points=300, mesh_resolution=6, log_every=5,
-                         refine_iterations=15)
+    config = make_config("our", overrides={
+        "schedule.iterations": 20, "model.n_patches": 3, "model.code_size": 32,
+        "model.encoder_widths": (16, 32), "model.decoder_widths": (32, 32),
+        "sampling.points_per_frame": 200, "sampling.atlas_points": 150,
+        "outputs.eval_points": 300, "outputs.mesh_resolution": 6, "outputs.log_every": 5,
+        "refine.steps": 15})
     seen = []
     report = run_reconstruction(sample.frames, config, tmp_path, progress=seen.append)
     refining = [p for p in seen if p.stage == "refining"]
@@ -174,10 +176,13 @@ def test_no_refinement_leaves_no_unrefined_surface(tmp_path) -> None:
     from solver.samples import make_sample
 
     sample = make_sample("walker", n_frames=3, n_points=400, seed=0)
-    config = make_config("our", iterations=10, n_patches=2, code_size=16,
-                         encoder_widths=(16,), decoder_widths=(16,), points_per_frame=100,
-                         atlas_points=100, eval_points=200, mesh_resolution=5,
-                         refine_iterations=0)
+    config = make_config("our", overrides={"schedule.iterations": 10, "model.n_patches": 2,
+                                           "model.code_size": 16, "model.encoder_widths": (16,),
+                                           "model.decoder_widths": (16,),
+                                           "sampling.points_per_frame": 100,
+                                           "sampling.atlas_points": 100,
+                                           "outputs.eval_points": 200,
+                                           "outputs.mesh_resolution": 5, "refine.steps": 0})
     report = run_reconstruction(sample.frames, config, tmp_path)
     assert report["refinement"] is None
     assert not (tmp_path / "surface_unrefined.npz").exists()

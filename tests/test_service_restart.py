@@ -33,8 +33,8 @@ def test_unfinished_job_resumes_after_graceful_stop_and_after_kill(tmp_path: Pat
     env = base_env(TCSR_PROGRESS_EVERY_S="0.3")
     srv = Server(data, env)
     with Client(srv.url) as c:
-        job = c.submit_sample("sheet", params={**TINY, "iterations": TOTAL,
-                                               "checkpoint_every_s": 0.5},
+        job = c.submit_sample("sheet", params={**TINY, "schedule.iterations": TOTAL,
+                                               "outputs.checkpoint_every_s": 0.5},
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         ckpt = data / "jobs" / jid / "run" / "checkpoint.pt"

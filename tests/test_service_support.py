@@ -27,13 +27,15 @@ PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 REDIS_URL = "redis://127.0.0.1:6379/0"
 
 # A small network that runs ~100 iterations per second on a 2-core machine.
-TINY = {"n_patches": 2, "code_size": 32, "encoder_widths": [32, 32], "decoder_widths": [32, 32],
-        "points_per_frame": 200, "atlas_points": 200, "rigid_copies": 2, "eval_points": 500,
-        "mesh_resolution": 8, "log_every": 10, "max_input_points": 500,
-        "refine_iterations": 20,
+TINY = {"model.n_patches": 2, "model.code_size": 32, "model.encoder_widths": [32, 32],
+        "model.decoder_widths": [32, 32],
+        "sampling.points_per_frame": 200, "sampling.atlas_points": 200, "losses.rigid_copies": 2,
+        "outputs.eval_points": 500,
+        "outputs.mesh_resolution": 8, "outputs.log_every": 10, "input.max_points": 500,
+        "refine.steps": 20,
         # One training attempt, so the step totals are known in advance (a
         # poor quality report would train again: tests/test_quality.py).
-        "recovery_attempts": 0}
+        "quality.recovery_attempts": 0}
 TOKENS = {"alice": "alice-token-0123456789", "bob": "bob-token-9876543210"}
 
 

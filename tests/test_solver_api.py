@@ -15,10 +15,12 @@ from solver.evaluation import evaluate_atlas, normalisation
 from solver.samples import make_sample
 from solver.sequence import SequenceError
 
-TINY = dict(n_patches=4, code_size=32, encoder_widths=(16, 32), decoder_widths=(32, 32),
-            points_per_frame=300, atlas_points=200, eval_points=400, rigid_copies=2,
-            mesh_resolution=6, log_every=5, max_input_points=600, refine_iterations=20,
-            recovery_attempts=0)  # one attempt: totals known (recovery: tests/test_quality.py)
+TINY = {"model.n_patches": 4, "model.code_size": 32, "model.encoder_widths": (16, 32),
+        "model.decoder_widths": (32, 32), "sampling.points_per_frame": 300,
+        "sampling.atlas_points": 200, "outputs.eval_points": 400, "losses.rigid_copies": 2,
+        "outputs.mesh_resolution": 6, "outputs.log_every": 5, "input.max_points": 600,
+        "refine.steps": 20,
+        "quality.recovery_attempts": 0}  # one attempt: totals known (recovery: test_quality.py)
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +32,8 @@ def sample():
 def finished(sample, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     seen = []
-    config = make_config("our", "fast", iterations=40, alpha_rigid=0.1, **TINY)
+    config = make_config("our", "fast", {"schedule.iterations": 40, "losses.alpha_rigid": 0.1,
+                                         **TINY})
     report = run_reconstruction(sample.frames, config, out, progress=seen.append)
     return out, report, seen
 
@@ -55,7 +58,7 @@ def test_outputs_follow_the_contract(finished, sample) -> None:
     points, nearest = map_frame(maps, grid, inputs, 0, 3)
     assert points.shape == (len(inputs[0]), 3) and nearest.max() < len(inputs[3])
     saved = json.loads((out / "report.json").read_text())
-    assert saved["config"]["iterations"] == 40 and saved["seed"] == 0
+    assert saved["config"]["schedule"]["iterations"] == 40 and saved["seed"] == 0
     assert saved["iterations"] == report["iterations"] == 40
     assert len(saved["history"]) == 8
     assert {"chamfer", "metric", "rigid", "total"} <= set(saved["history"][-1])
@@ -66,7 +69,8 @@ def test_results_are_in_user_coordinates(sample, tmp_path) -> None:
     """Normalisation and pre-alignment are undone: a sequence far from the origin
     and at another scale comes back where it was."""
     moved = [f * 40.0 + np.array([300.0, -120.0, 55.0], dtype=np.float32) for f in sample.frames]
-    run_reconstruction(moved, make_config("our", iterations=30, **TINY), tmp_path)
+    run_reconstruction(moved, make_config("our", overrides={"schedule.iterations": 30, **TINY}),
+                       tmp_path)
     with np.load(tmp_path / "reconstruction.npz") as rec:
         points = rec["points"]
     _, scale = normalisation(moved[0])
@@ -93,7 +97,7 @@ def test_training_reduces_chamfer(finished) -> None:
 
 
 def test_runs_are_reproducible_for_a_seed(sample, tmp_path) -> None:
-    config = make_config("atlasnet", iterations=8, **TINY)
+    config = make_config("atlasnet", overrides={"schedule.iterations": 8, **TINY})
     run_reconstruction(sample.frames, config, tmp_path / "a")
     run_reconstruction(sample.frames, config, tmp_path / "b")
     with np.load(tmp_path / "a/reconstruction.npz") as a, np.load(
@@ -103,7 +107,7 @@ def test_runs_are_reproducible_for_a_seed(sample, tmp_path) -> None:
 
 
 def test_cancel_then_resume_matches_an_uninterrupted_run(sample, tmp_path) -> None:
-    config = make_config("our", iterations=12, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 12, **TINY})
     calls = {"n": 0}
 
     def stop_after_six() -> bool:
@@ -125,7 +129,9 @@ def test_cancel_then_resume_matches_an_uninterrupted_run(sample, tmp_path) -> No
 
 def test_every_method_runs(sample, tmp_path) -> None:
     for method in ("atlasnet", "dsr"):
-        report = run_reconstruction(sample.frames, make_config(method, iterations=5, **TINY),
+        report = run_reconstruction(sample.frames, make_config(method,
+                                                               overrides={"schedule.iterations": 5,
+                                                                          **TINY}),
                                     tmp_path / method)
         assert report["method"] == method
         assert "metric" not in report["history"][-1]
@@ -134,10 +140,12 @@ def test_every_method_runs(sample, tmp_path) -> None:
 
 def test_paper_preset_runs_a_few_steps(sample, tmp_path) -> None:
     # The published architecture and losses; fewer points so it stays a smoke test.
-    config = make_config("our", "paper", iterations=2, log_every=1, eval_points=200,
-                         mesh_resolution=4, rigid_copies=3, points_per_frame=200,
-                         atlas_points=200, max_input_points=300)
-    assert config.code_size == 1024 and config.decoder_widths == (1026, 513, 256)
+    config = make_config("our", "paper", {"schedule.iterations": 2, "outputs.log_every": 1,
+                                          "outputs.eval_points": 200, "outputs.mesh_resolution": 4,
+                                          "losses.rigid_copies": 3,
+                                          "sampling.points_per_frame": 200,
+                                          "sampling.atlas_points": 200, "input.max_points": 300})
+    assert config.model.code_size == 1024 and config.model.decoder_widths == (1026, 513, 256)
     report = run_reconstruction(sample.frames[:3], config, tmp_path)
     assert report["iterations"] == 2
 
@@ -154,7 +162,7 @@ def test_paper_preset_runs_a_few_steps(sample, tmp_path) -> None:
 )
 def test_bad_input_is_rejected_before_optimising(frames, message, tmp_path) -> None:
     with pytest.raises(SequenceError, match=message):
-        run_reconstruction(frames, make_config(iterations=1, **TINY), tmp_path)
+        run_reconstruction(frames, make_config(overrides={"schedule.iterations": 1, **TINY}), tmp_path)
     assert not (tmp_path / "checkpoint.pt").exists()
 
 
@@ -179,19 +187,20 @@ def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
     from solver.optimize import Trainer, normalise_frames
 
     frames, _, _ = normalise_frames(sample.frames)
-    config = make_config("our", iterations=3, metric_points=8, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 3, "sampling.metric_points": 8,
+                                           **TINY})
     trainer = Trainer(frames, config, torch.device("cpu"))
     losses = trainer.step()
     assert losses["metric"] >= 0 and np.isfinite(losses["chamfer"])
-    uv = torch.rand(config.n_patches, 50, 2)
-    codes = torch.randn(2, config.code_size)
+    uv = torch.rand(config.model.n_patches, 50, 2)
+    codes = torch.randn(2, config.model.code_size)
     points, full = trainer.model.decoder(uv, codes, jacobian=True)
     same_points, part = trainer.model.decoder(uv, codes, jacobian=True, jacobian_points=2)
-    assert part.shape == (2, config.n_patches, 2, 3, 2)
+    assert part.shape == (2, config.model.n_patches, 2, 3, 2)
     torch.testing.assert_close(part, full[:, :, :2])
     torch.testing.assert_close(same_points, points)
-    with pytest.raises(ValueError, match="metric_points"):
-        make_config("our", metric_points=3, **TINY)
+    with pytest.raises(ValueError, match="sampling.metric_points"):
+        make_config("our", overrides={"sampling.metric_points": 3, **TINY})
 
 
 def test_late_atlas_points_take_over_at_late_from(sample) -> None:
@@ -200,20 +209,21 @@ def test_late_atlas_points_take_over_at_late_from(sample) -> None:
     from solver.optimize import Trainer, normalise_frames
 
     frames, _, _ = normalise_frames(sample.frames)
-    config = make_config("our", iterations=10, pairs_per_step=2, late_atlas_points=400,
-                         late_from=0.5, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 10, "sampling.pairs_per_step": 2,
+                                           "sampling.late_atlas_points": 400,
+                                           "sampling.late_from": 0.5, **TINY})
     trainer = Trainer(frames, config, torch.device("cpu"))
     per_patch: list[int] = []
     trainer.model.decoder.register_forward_pre_hook(
         lambda module, args: per_patch.append(args[0].shape[-2]))
-    for _ in range(config.iterations):
+    for _ in range(config.schedule.iterations):
         trainer.step()
-    n_p = config.n_patches
+    n_p = config.model.n_patches
     assert per_patch == [200 // n_p] * 5 + [400 // n_p] * 5
-    with pytest.raises(ValueError, match="late_atlas_points"):
-        make_config("our", late_atlas_points=2, **TINY)
-    with pytest.raises(ValueError, match="late_from"):
-        make_config("our", late_from=1.5, **TINY)
+    with pytest.raises(ValueError, match="sampling.late_atlas_points"):
+        make_config("our", overrides={"sampling.late_atlas_points": 2, **TINY})
+    with pytest.raises(ValueError, match="sampling.late_from"):
+        make_config("our", overrides={"sampling.late_from": 1.5, **TINY})
 
 
 def test_a_dead_encoder_is_skipped_with_the_same_result(sample, tmp_path, monkeypatch) -> None:
@@ -230,12 +240,13 @@ def test_a_dead_encoder_is_skipped_with_the_same_result(sample, tmp_path, monkey
     frozen_at = optimize.DEAD_CHECK_EVERY * optimize.DEAD_CHECKS
     runs = {}
     for skip in (True, False):
-        config = make_config("our", iterations=frozen_at + 20, pairs_per_step=2,
-                             skip_dead_encoder=skip, **TINY)
+        config = make_config("our", overrides={"schedule.iterations": frozen_at + 20,
+                                               "sampling.pairs_per_step": 2,
+                                               "schedule.skip_dead_encoder": skip, **TINY})
         trainer = Trainer(frames, config, torch.device("cpu"))
         with torch.no_grad():
             trainer.model.encoder.head[1].bias.fill_(-100.0)  # dead from the start
-        for _ in range(config.iterations):
+        for _ in range(config.schedule.iterations):
             trainer.step()
         runs[skip] = trainer
     on, off = runs[True], runs[False]
@@ -257,15 +268,16 @@ def test_a_dead_encoder_is_skipped_with_the_same_result(sample, tmp_path, monkey
 def test_bfloat16_precision_trains_and_is_checked(sample, tmp_path) -> None:
     """precision=bfloat16 (the networks' products in bfloat16) still fits:
     the Chamfer loss falls, the outputs are finite float32."""
-    config = make_config("our", iterations=40, precision="bfloat16", **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 40,
+                                           "schedule.precision": "bfloat16", **TINY})
     report = run_reconstruction(sample.frames, config, tmp_path)
     history = report["history"]
-    assert report["config"]["precision"] == "bfloat16"
+    assert report["config"]["schedule"]["precision"] == "bfloat16"
     assert history[-1]["chamfer"] < 0.5 * history[0]["chamfer"]
     with np.load(tmp_path / "reconstruction.npz") as rec:
         assert rec["points"].dtype == np.float32 and np.isfinite(rec["points"]).all()
-    with pytest.raises(ValueError, match="precision"):
-        make_config("our", precision="float16")
+    with pytest.raises(ValueError, match="schedule.precision"):
+        make_config("our", overrides={"schedule.precision": "float16"})
 
 
 def test_auto_precision_follows_the_hardware() -> None:
@@ -285,15 +297,17 @@ def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> N
     from solver.config import effective_iterations
 
     # The fast preset's floor applies unless a step count is given explicitly.
-    assert make_config("our").iterations_per_frame > 0
-    assert make_config("our", iterations=50).iterations_per_frame == 0
-    config = make_config("our", iterations=4, iterations_per_frame=3, **TINY)
+    assert make_config("our").schedule.iterations_per_frame > 0
+    explicit = make_config("our", overrides={"schedule.iterations": 50})
+    assert explicit.schedule.iterations_per_frame == 0
+    config = make_config("our", overrides={"schedule.iterations": 4,
+                                           "schedule.iterations_per_frame": 3, **TINY})
     assert effective_iterations(config, 6) == 18 and effective_iterations(config, 1) == 4
     seen = []
     report = run_reconstruction(sample.frames, config, tmp_path, progress=seen.append)
-    assert report["iterations"] == 18 == report["config"]["iterations"]
+    assert report["iterations"] == 18 == report["config"]["schedule"]["iterations"]
     assert any("18 iterations instead of 4" in n for n in report["notes"])
-    assert {p.total for p in seen} == {18 + TINY["refine_iterations"]}
+    assert {p.total for p in seen} == {18 + TINY["refine.steps"]}
 
 
 def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path) -> None:
@@ -304,7 +318,8 @@ def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path)
     from solver.reconstruction import Reconstruction
 
     # The atlas's own sample: without the refinement that follows training.
-    config = make_config("our", iterations=10, **{**TINY, "refine_iterations": 0})
+    config = make_config("our", overrides={"schedule.iterations": 10, **{**TINY,
+                                                                         "refine.steps": 0}})
     run_reconstruction(sample.frames, config, tmp_path / "run")
     run = prepare_training(sample.frames, config)
     assert run.rotations is not None and len(run.normalised) == len(sample.frames)
@@ -319,31 +334,32 @@ def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path)
 
 def test_window_end_is_resolved_and_recorded(sample, tmp_path) -> None:
     """With progressive_frame_steps the run records the window end it used."""
-    config = make_config("our", iterations=40, progressive_start=0.05,
-                         progressive_initial_frames=2, progressive_frame_steps=5, **TINY)
+    config = make_config("our", overrides={"schedule.iterations": 40, "progressive.start": 0.05,
+                                           "progressive.initial_frames": 2,
+                                           "progressive.frame_steps": 5, **TINY})
     report = run_reconstruction(sample.frames, config, tmp_path)
-    assert report["config"]["progressive_end"] == 0.55  # 0.05 + 4 frames x 5 / 40
+    assert report["config"]["progressive"]["end"] == 0.55  # 0.05 + 4 frames x 5 / 40
     assert any("one more frame every 5 steps" in note for note in report["notes"])
 
 
 @pytest.mark.parametrize(("overrides", "named"), [
-    ({"alpha_mc": float("inf")}, "alpha_mc"),
-    ({"alpha_cycle": float("nan")}, "alpha_cycle"),
-    ({"lr_drops": (0.5, float("nan"))}, "lr_drops"),
+    ({"losses.alpha_mc": float("inf")}, "losses.alpha_mc"),
+    ({"cc.alpha_cycle": float("nan")}, "cc.alpha_cycle"),
+    ({"schedule.lr_drops": (0.5, float("nan"))}, "schedule.lr_drops"),
     ({"target_area": float("inf")}, "target_area"),
-    ({"iterations": float("inf")}, "iterations"),
-    ({"alpha_rigid": 1e7}, "alpha_rigid"),
-    ({"eval_points": 10**9}, "eval_points"),
-    ({"max_input_points": 10**8}, "max_input_points"),
-    ({"decoder_widths": (4096,) * 8}, "decoder_widths"),
-    ({"encoder_widths": (8,) * 9}, "encoder_widths"),
-    ({"mesh_resolution": 256}, "mesh_resolution"),  # 10 patches: 655,360 vertices
-    ({"iterations": 1_000_000, "log_every": 25}, "log_every"),
-    ({"checkpoint_every_s": 1e9}, "checkpoint_every_s"),
+    ({"schedule.iterations": float("inf")}, "schedule.iterations"),
+    ({"losses.alpha_rigid": 1e7}, "losses.alpha_rigid"),
+    ({"outputs.eval_points": 10**9}, "outputs.eval_points"),
+    ({"input.max_points": 10**8}, "input.max_points"),
+    ({"model.decoder_widths": (4096,) * 8}, "model.decoder_widths"),
+    ({"model.encoder_widths": (8,) * 9}, "model.encoder_widths"),
+    ({"outputs.mesh_resolution": 256}, "outputs.mesh_resolution"),  # 10 patches: 655,360 vertices
+    ({"schedule.iterations": 1_000_000, "outputs.log_every": 25}, "outputs.log_every"),
+    ({"outputs.checkpoint_every_s": 1e9}, "outputs.checkpoint_every_s"),
 ])
 def test_every_parameter_is_finite_and_bounded(overrides, named) -> None:
     with pytest.raises(ValueError, match=f"'{named}'"):
-        make_config("our", **overrides)
+        make_config("our", overrides={**overrides})
 
 
 def test_the_presets_sit_inside_the_bounds() -> None:
@@ -352,4 +368,5 @@ def test_the_presets_sit_inside_the_bounds() -> None:
     for method in METHODS:
         for preset in PRESETS:
             make_config(method, preset)
-    make_config("our", iterations=1_000_000, log_every=50)  # 20,000 rows: the limit
+    make_config("our", overrides={"schedule.iterations": 1_000_000,
+                                  "outputs.log_every": 50})  # 20,000 rows: the limit

@@ -40,22 +40,21 @@ def test_window_starts_in_the_middle_and_widens_alternating() -> None:
 def test_window_end_from_steps_per_frame() -> None:
     """progressive_frame_steps k: the window ends k steps per added frame after
     its start, capped at progressive_end; resolving twice changes nothing."""
-    from dataclasses import replace
 
     from solver.config import effective_window_end, make_config
 
-    config = make_config("our", "fast", iterations=9000, progressive_start=0.05,
-                         progressive_end=0.75, progressive_frame_steps=105)
+    config = make_config("our", "fast", {"schedule.iterations": 9000, "progressive.start": 0.05,
+                                         "progressive.end": 0.75, "progressive.frame_steps": 105})
     assert effective_window_end(config, 35) == 0.4  # 0.05 + 30 x 105 / 9000, exactly
-    resolved = replace(config, progressive_end=effective_window_end(config, 35))
+    resolved = config.replace({"progressive.end": effective_window_end(config, 35)})
     assert effective_window_end(resolved, 35) == 0.4
     assert effective_window_end(config, 100) == 0.75  # 0.05 + 95 x 105 / 9000 > the cap
     assert effective_window_end(config, 5) == 0.05  # nothing to add
-    with_floor = replace(config, iterations_per_frame=170)  # 175 frames: 29,750 steps
+    with_floor = config.replace({"schedule.iterations_per_frame": 170})  # 175 frames: 29,750 steps
     assert effective_window_end(with_floor, 175) == 0.65
-    assert effective_window_end(replace(config, progressive_frame_steps=0), 35) == 0.75
-    with pytest.raises(ValueError, match="progressive_frame_steps"):
-        make_config("our", progressive_frame_steps=-1)
+    assert effective_window_end(config.replace({"progressive.frame_steps": 0}), 35) == 0.75
+    with pytest.raises(ValueError, match="progressive.frame_steps"):
+        make_config("our", overrides={"progressive.frame_steps": -1})
 
 
 def test_baselines_leave_our_terms_out() -> None:
@@ -64,11 +63,12 @@ def test_baselines_leave_our_terms_out() -> None:
     from solver.config import make_config
 
     ours = make_config("our")
-    assert ours.alpha_jump > 0 and ours.alpha_mc > 0 and ours.uv_gain > 1
+    assert ours.losses.alpha_jump > 0 and ours.losses.alpha_mc > 0 and ours.model.uv_gain > 1
     for method in ("atlasnet", "dsr", "nricp", "cc"):
         config = make_config(method)
-        assert config.alpha_jump == 0 and config.alpha_mc == 0 and not config.progressive
-    assert make_config("atlasnet").uv_gain == 1 and make_config("dsr").uv_gain == 1
+        losses = config.losses
+        assert losses.alpha_jump == 0 and losses.alpha_mc == 0 and not config.progressive.enabled
+    assert make_config("atlasnet").model.uv_gain == 1 and make_config("dsr").model.uv_gain == 1
 
 
 def test_sampler_pairs_are_adjacent_and_inside_the_window() -> None:

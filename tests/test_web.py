@@ -47,13 +47,14 @@ SAMPLE_POINTS = 400
 SAMPLE_ITERATIONS = 300
 # A small network with a high learning rate: the patches open up into visible sheets
 # within a few hundred iterations (seconds on one core). Typed into "All parameters".
-TINY = {"n_patches": "4", "code_size": "32", "encoder_widths": "16, 32",
-        "decoder_widths": "32, 32", "points_per_frame": "300", "atlas_points": "200",
-        "eval_points": "400", "rigid_copies": "2", "mesh_resolution": "10",
-        "learning_rate": "0.01", "log_every": "10", "refine_iterations": "20",
+TINY = {"model.n_patches": "4", "model.code_size": "32", "model.encoder_widths": "16, 32",
+        "model.decoder_widths": "32, 32", "sampling.points_per_frame": "300",
+        "sampling.atlas_points": "200",
+        "outputs.eval_points": "400", "losses.rigid_copies": "2", "outputs.mesh_resolution": "10",
+        "schedule.learning_rate": "0.01", "outputs.log_every": "10", "refine.steps": "20",
         # Every frame with any seam strain is weak (never poor): the quality
         # report's marks, banner and colours have something to show.
-        "quality_strain_check": "0", "quality_strain_poor": "10"}
+        "quality.strain_check": "0", "quality.strain_poor": "10"}
 BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
 
 # Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.

@@ -83,8 +83,8 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
     w = cluster["start_worker"]("w2")
     with Client(cluster["api"].url) as c:
         wait_for(lambda: "w2@test" in c.info()["workers"], 60, "worker w2")
-        job = c.submit_sample("cylinder", params={**TINY, "iterations": total,
-                                                  "checkpoint_every_s": 0.5},
+        job = c.submit_sample("cylinder", params={**TINY, "schedule.iterations": total,
+                                                  "outputs.checkpoint_every_s": 0.5},
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         ckpt = cluster["root"] / "shared" / "jobs" / jid / "run" / "checkpoint.pt"
@@ -128,7 +128,7 @@ def test_stopped_worker_hands_its_job_back(cluster, tmp_path) -> None:
     w = cluster["start_worker"]("w4")
     with Client(cluster["api"].url) as c:
         wait_for(lambda: "w4@test" in c.info()["workers"], 60, "worker w4")
-        job = c.submit_sample("sheet", params={**TINY, "iterations": 600},
+        job = c.submit_sample("sheet", params={**TINY, "schedule.iterations": 600},
                               sample_options={"n_frames": 3, "n_points": 300})
         jid = job["id"]
         wait_iterating(c, jid, 100)
@@ -164,7 +164,7 @@ def test_a_job_that_keeps_killing_its_worker_fails_and_others_run(cluster) -> No
     and a fresh worker ignores the failed job's leftover message."""
     cluster["stop_workers"]()
     with Client(cluster["api"].url) as c:
-        poison = c.submit_sample("cylinder", params={**TINY, "iterations": 100_000},
+        poison = c.submit_sample("cylinder", params={**TINY, "schedule.iterations": 100_000},
                                  sample_options={"n_frames": 3, "n_points": 300})["id"]
         for k in range(3):
             w = cluster["start_worker"](f"p{k}")
@@ -177,7 +177,7 @@ def test_a_job_that_keeps_killing_its_worker_fails_and_others_run(cluster) -> No
                           "the poison job failed")
         assert "stopped while running it 3 times" in failed["error"], failed["error"]
         assert failed["attempts"] == 3
-        other = c.submit_sample("sheet", params={**TINY, "iterations": 60},
+        other = c.submit_sample("sheet", params={**TINY, "schedule.iterations": 60},
                                 sample_options={"n_frames": 3, "n_points": 200})["id"]
         cluster["start_worker"]("p3")
         assert c.wait(other, timeout=180)["status"] == "succeeded"
@@ -194,7 +194,7 @@ def test_a_lost_message_is_sent_again(cluster) -> None:
     cluster["stop_workers"]()
     broker = redis.Redis.from_url("redis://127.0.0.1:6379/0")
     with Client(cluster["api"].url) as c:
-        jid = c.submit_sample("sheet", params={**TINY, "iterations": 60},
+        jid = c.submit_sample("sheet", params={**TINY, "schedule.iterations": 60},
                               sample_options={"n_frames": 3, "n_points": 200})["id"]
         assert broker.llen(cluster["queue"]) >= 1
         broker.delete(cluster["queue"])
@@ -212,7 +212,7 @@ def test_a_worker_mends_a_lost_message_while_the_api_is_down(cluster) -> None:
     cluster["stop_workers"]()
     broker = redis.Redis.from_url("redis://127.0.0.1:6379/0")
     with Client(cluster["api"].url) as c:
-        jid = c.submit_sample("sheet", params={**TINY, "iterations": 40},
+        jid = c.submit_sample("sheet", params={**TINY, "schedule.iterations": 40},
                               sample_options={"n_frames": 3, "n_points": 200})["id"]
     cluster["api"].stop()
     try:
@@ -253,8 +253,8 @@ def test_a_run_whose_lease_was_taken_over_never_writes_again(cluster) -> None:
     stop_beating = threading.Event()
     with Client(cluster["api"].url) as c:
         wait_for(lambda: "f1@test" in c.info()["workers"], 60, "worker f1")
-        jid = c.submit_sample("cylinder", params={**TINY, "iterations": 100_000,
-                                                  "checkpoint_every_s": 0.3},
+        jid = c.submit_sample("cylinder", params={**TINY, "schedule.iterations": 100_000,
+                                                  "outputs.checkpoint_every_s": 0.3},
                               sample_options={"n_frames": 3, "n_points": 300})["id"]
         folder = cluster["root"] / "shared" / "jobs" / jid
         wait_iterating(c, jid, 60, also=(folder / "run" / "checkpoint.pt").exists)

@@ -136,32 +136,34 @@ class CCTrainer:
         self.frames = [torch.as_tensor(f, dtype=torch.float32, device=device) for f in frames]
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
-        self.net = DeformationNet(config.code_size, config.encoder_widths, config.decoder_widths,
-                                  n_frames=len(frames) if config.frame_offsets else 0).to(device)
-        self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
-        self.neighbours = FrameNeighbours(self.frames) if config.dense_nearest else None
+        model = config.model
+        self.net = DeformationNet(model.code_size, model.encoder_widths, model.decoder_widths,
+                                  n_frames=len(frames) if model.frame_offsets else 0).to(device)
+        self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.schedule.learning_rate)
+        self.neighbours = FrameNeighbours(self.frames) if config.sampling.dense_nearest else None
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self._codes: torch.Tensor | None = None
 
     def learning_rate(self, iteration: int) -> float:
-        drops = sum(iteration >= f * self.config.iterations for f in self.config.lr_drops)
-        return self.config.learning_rate * 0.1**drops
+        schedule = self.config.schedule
+        drops = sum(iteration >= f * schedule.iterations for f in schedule.lr_drops)
+        return schedule.learning_rate * 0.1**drops
 
     def _draw(self, frame: int) -> torch.Tensor:
         cloud = self.frames[frame]
-        idx = self.rng.integers(0, len(cloud), size=self.config.points_per_frame)
+        idx = self.rng.integers(0, len(cloud), size=self.config.sampling.points_per_frame)
         return cloud[torch.as_tensor(idx, device=self.device)]
 
     def step(self) -> dict[str, float]:
-        """One Adam step on config.pairs_per_step random triplets."""
+        """One Adam step on config.sampling.pairs_per_step random triplets."""
         for group in self.optimiser.param_groups:
             group["lr"] = self.learning_rate(self.iteration)
-        triplets = random_triplets(len(self.frames), self.config.pairs_per_step, self.rng,
-                                   self.config.cc_window)
+        triplets = random_triplets(len(self.frames), self.config.sampling.pairs_per_step, self.rng,
+                                   self.config.cc.window)
         x = torch.stack([torch.stack([self._draw(int(f)) for f in t]) for t in triplets])
         ids = torch.as_tensor(triplets, dtype=torch.int64, device=self.device)
-        losses = cc_losses(self.net, x, ids, self.config.alpha_cycle, self.neighbours)
+        losses = cc_losses(self.net, x, ids, self.config.cc.alpha_cycle, self.neighbours)
         self.optimiser.zero_grad(set_to_none=True)
         losses["total"].backward()
         self.optimiser.step()
@@ -171,15 +173,15 @@ class CCTrainer:
 
     def run(self, on_log: Callable[[int, dict[str, float]], None] | None = None,
             should_stop: Callable[[], bool] | None = None) -> None:
-        """Steps up to config.iterations; Cancelled when should_stop() is True."""
+        """Steps up to config.schedule.iterations; Cancelled when should_stop() is True."""
         started = time.monotonic()
         self.net.train()
-        while self.iteration < self.config.iterations:
+        while self.iteration < self.config.schedule.iterations:
             if should_stop is not None and should_stop():
                 raise Cancelled(f"cancelled at iteration {self.iteration}")
             losses = self.step()
-            if self.iteration % self.config.log_every == 0 or \
-                    self.iteration == self.config.iterations:
+            if self.iteration % self.config.outputs.log_every == 0 or \
+                    self.iteration == self.config.schedule.iterations:
                 self.history.append({"iteration": self.iteration,
                                      "elapsed_s": time.monotonic() - started, **losses})
                 if on_log is not None:
@@ -191,7 +193,7 @@ class CCTrainer:
         if self._codes is None:
             self.net.eval()
             rng = np.random.default_rng(self.config.seed + 1)
-            n = min(self.config.points_per_frame * 4, min(len(f) for f in self.frames))
+            n = min(self.config.sampling.points_per_frame * 4, min(len(f) for f in self.frames))
             sample = torch.stack([f[torch.as_tensor(rng.choice(len(f), n, replace=False),
                                                     device=self.device)] for f in self.frames])
             self._codes = self.net.frame_codes(
@@ -206,7 +208,7 @@ class CCTrainer:
         codes = self.codes()
         out = []
         pts = torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device)
-        frames = chain(a, b, self.config.cc_window)
+        frames = chain(a, b, self.config.cc.window)
         for lo in range(0, len(pts), chunk):
             part = pts[lo:lo + chunk].unsqueeze(0)
             for s, t in pairwise(frames):

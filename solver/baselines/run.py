@@ -2,7 +2,7 @@
 
 The baselines have no atlas and no surface: they predict where points of one
 frame land in another. The output folder tracks the points of a reference
-frame (config.reference_frame, -1: the middle one) through every frame, so the
+frame (config.tracking.reference_frame, -1: the middle one) through every frame, so the
 scoring code of the atlas methods applies to it unchanged (row m of every frame
 is the same material point):
 
@@ -44,18 +44,19 @@ BASELINES = ("nricp", "cc")
 
 
 def reference_index(config: SolverConfig, n_frames: int) -> int:
-    """The tracked frame: config.reference_frame, or the middle frame for -1."""
-    if config.reference_frame == -1:
+    """The tracked frame: config.tracking.reference_frame, or the middle frame for -1."""
+    if config.tracking.reference_frame == -1:
         return n_frames // 2
-    if config.reference_frame >= n_frames:
-        raise ValueError(f"parameter 'reference_frame' is {config.reference_frame} but the "
+    if config.tracking.reference_frame >= n_frames:
+        raise ValueError(f"parameter 'tracking.reference_frame' is "
+                         f"{config.tracking.reference_frame} but the "
                          f"sequence has {n_frames} frames")
-    return config.reference_frame
+    return config.tracking.reference_frame
 
 
 def nricp_params(config: SolverConfig) -> NricpParams:
-    return NricpParams(strategy=config.nricp_strategy, source_points=config.nricp_source_points,
-                       k=config.nricp_neighbours, seed=config.seed)
+    return NricpParams(strategy=config.nricp.strategy, source_points=config.nricp.source_points,
+                       k=config.nricp.neighbours, seed=config.seed)
 
 
 def run_baseline(
@@ -85,14 +86,14 @@ def run_baseline(
     notes: list[str] = []
     kept = []
     for k, frame in enumerate(frames):
-        if len(frame) > config.max_input_points:
-            frame = frame[np.sort(rng.choice(len(frame), config.max_input_points, replace=False))]
-            notes.append(f"frame {k}: subsampled to {config.max_input_points} points")
+        if len(frame) > config.input.max_points:
+            frame = frame[np.sort(rng.choice(len(frame), config.input.max_points, replace=False))]
+            notes.append(f"frame {k}: subsampled to {config.input.max_points} points")
         kept.append(np.ascontiguousarray(frame, dtype=np.float32))
     frames = kept
     ref = reference_index(config, len(frames))
     normalised, centre, scale = normalise_frames(frames)
-    total = len(frames) + (config.iterations if config.method == "cc" else 0)
+    total = len(frames) + (config.schedule.iterations if config.method == "cc" else 0)
 
     def report(stage: str, done: int, losses: dict[str, float] | None = None) -> None:
         if progress is not None:
@@ -122,7 +123,7 @@ def run_baseline(
                     should_stop=should_stop)
         history, iterations, match = trainer.history, trainer.iteration, trainer.match
     n_ref = len(normalised[ref])
-    source_index = np.sort(rng.choice(n_ref, min(config.eval_points, n_ref), replace=False))
+    source_index = np.sort(rng.choice(n_ref, min(config.outputs.eval_points, n_ref), replace=False))
     source = normalised[ref][source_index]
     tracks = np.empty((len(frames), len(source), 3), dtype=np.float64)
     for k in range(len(frames)):

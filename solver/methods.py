@@ -1,0 +1,107 @@
+"""The method registry: each method's defaults, whether it has a surface, and how it runs.
+
+Pure Python (the service validates jobs with it); a method's `run` imports its
+pipeline, and with it torch, only when it is called.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from solver.config import SolverConfig
+
+Choice = tuple[Any, str]  # a value and the reason for it in one line
+
+# The published baselines train without the method's extra terms and start.
+_NO_TEMPORAL_TERMS: dict[str, Choice] = {
+    "losses.alpha_mc": (0.0, "no metric consistency: not part of the baseline"),
+    "losses.alpha_rigid": (0.0, "no L_rigid: not part of the baseline"),
+    "losses.alpha_jump": (0.0, "no jump hinge: not part of the baseline"),
+    "losses.rigid_copies": (1, "no rigid copies"),
+    "progressive.enabled": (False, "all frames from the start, as published"),
+    "refine.steps": (0, "no second stage, as published (an override turns it on)"),
+    "quality.recovery_attempts": (0, "no restarts, as published"),
+}
+_PLAIN_ATLAS: dict[str, Choice] = {
+    **_NO_TEMPORAL_TERMS,
+    "start.align_frames": (False, "no pre-alignment, as published"),
+    "model.uv_gain": (1.0, "PyTorch's default start for the patches"),
+    "start.geodesic_patches": (False, "squares placed in space"),
+}
+_TRACKING: dict[str, Choice] = {
+    **_NO_TEMPORAL_TERMS,
+    "schedule.iterations_per_frame": (0, "the step count is the method's own"),
+}
+
+
+@dataclass(frozen=True)
+class Method:
+    """One reconstruction method.
+
+    surface: its outputs include a surface (surface.npz, GLBs, (patch, u, v)
+    maps); the others track input points. pipeline: the function that runs it,
+    imported on first use, with the signature of `solver.run.run_reconstruction`.
+    """
+
+    name: str
+    description: str
+    surface: bool
+    pipeline: Callable[[], Callable[..., dict]]
+    defaults: dict[str, Choice] = field(default_factory=dict)
+
+    def run(self, frames: list[np.ndarray], config: SolverConfig, outdir: Path,
+            **options: Any) -> dict:
+        """Run this method; returns its report (see solver.run)."""
+        return self.pipeline()(frames, config, outdir, **options)
+
+
+def _atlas() -> Callable[..., dict]:
+    from solver.pipelines.atlas import run_atlas
+
+    return run_atlas
+
+
+def _tracking() -> Callable[..., dict]:
+    from solver.pipelines.tracking import run_tracking
+
+    return run_tracking
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("our", "Chamfer + metric consistency + L_rigid, progressive sampling "
+           "(Bednarik et al., TPAMI / ICCV 2021)", True, _atlas),
+    Method("atlasnet", "Chamfer only (Groueix et al., CVPR 2018), the same machinery", True,
+           _atlas, _PLAIN_ATLAS),
+    Method("dsr", "Chamfer + the differential-surface-representation distortion terms "
+           "(Bednarik et al., CVPR 2020)", True, _atlas, _PLAIN_ATLAS),
+    Method("nricp", "non-rigid ICP (Amberg et al., 2007) tracking the reference frame's points",
+           False, _tracking, _TRACKING),
+    Method("cc", "cycle-consistent deformation (Groueix et al., 2019) tracking the reference "
+           "frame's points", False, _tracking, {
+               **_TRACKING,
+               "model.code_size": (256, "the deformation network's sizes"),
+               "model.decoder_widths": ((256, 256, 128), "the deformation network's sizes"),
+               "schedule.learning_rate": (1e-3, "Adam's default"),
+               "schedule.iterations": (3000, "as long as the fast preset's run on a CPU"),
+               "sampling.pairs_per_step": (4, "triplets of frames a step"),
+           }),
+)}
+
+
+def method(name: str) -> Method:
+    """The registered method `name`; ValueError listing the others."""
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}") from None
+
+
+def has_surface(name: str) -> bool:
+    """Whether method `name`'s outputs include a surface."""
+    return method(name).surface
