@@ -92,7 +92,7 @@ def test_job_runs_to_the_end_with_rising_progress(finished, alice) -> None:
     assert progress == sorted(progress), f"progress went down: {progress}"
     assert any(0 < p < 100 for p in progress), f"no intermediate progress: {progress}"
     assert {s["status"] for s in seen} >= {"running", "succeeded"}
-    assert job["progress"] == 100 and job["iteration"] == 300 + TINY["refine_iterations"]
+    assert job["progress"] == 100 and job["iteration"] == 300 + TINY["refine.steps"]
     its = [h["iteration"] for h in job["loss_history"]]
     assert its and its == sorted(set(its))
     assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}

@@ -85,7 +85,7 @@ def test_nricp_strategies_beat_no_correspondence(walker, strategy):
 def test_nricp_params_reject_bad_values():
     with pytest.raises(ValueError, match="strategy"):
         NricpParams(strategy="hungarian")
-    with pytest.raises(ValueError, match="nricp.strategy"):
+    with pytest.raises(ValueError, match=r"nricp\.strategy"):
         make_config("nricp", overrides={"nricp.strategy": "nope"})
 
 
@@ -209,6 +209,6 @@ def test_run_baseline_cancels_and_checks_the_reference(tmp_path, walker):
     config = make_config("nricp", overrides={"nricp.source_points": 100, "outputs.eval_points": 50})
     with pytest.raises(Cancelled):
         run_reconstruction(clouds, config, tmp_path, should_stop=lambda: True)
-    with pytest.raises(ValueError, match="tracking.reference_frame"):
+    with pytest.raises(ValueError, match=r"tracking\.reference_frame"):
         run_reconstruction(clouds, make_config("nricp", overrides={"tracking.reference_frame": 9}),
                            tmp_path)

@@ -55,8 +55,8 @@ def test_unfinished_job_resumes_after_graceful_stop_and_after_kill(tmp_path: Pat
         with Client(srv.url) as c:
             done = c.wait(jid, timeout=240)
             assert done["status"] == "succeeded", done["error"]
-            assert done["attempts"] == 3 and done["iteration"] == TOTAL + TINY["refine_iterations"]
+            assert done["attempts"] == 3 and done["iteration"] == TOTAL + TINY["refine.steps"]
             its = [h["iteration"] for h in done["loss_history"]]
-            assert its == sorted(set(its)) and its[-1] == TOTAL + TINY["refine_iterations"]
+            assert its == sorted(set(its)) and its[-1] == TOTAL + TINY["refine.steps"]
     finally:
         srv.stop()

@@ -162,7 +162,8 @@ def test_paper_preset_runs_a_few_steps(sample, tmp_path) -> None:
 )
 def test_bad_input_is_rejected_before_optimising(frames, message, tmp_path) -> None:
     with pytest.raises(SequenceError, match=message):
-        run_reconstruction(frames, make_config(overrides={"schedule.iterations": 1, **TINY}), tmp_path)
+        config = make_config(overrides={"schedule.iterations": 1, **TINY})
+        run_reconstruction(frames, config, tmp_path)
     assert not (tmp_path / "checkpoint.pt").exists()
 
 
@@ -199,7 +200,7 @@ def test_metric_points_carry_the_jacobian_on_a_subset(sample) -> None:
     assert part.shape == (2, config.model.n_patches, 2, 3, 2)
     torch.testing.assert_close(part, full[:, :, :2])
     torch.testing.assert_close(same_points, points)
-    with pytest.raises(ValueError, match="sampling.metric_points"):
+    with pytest.raises(ValueError, match=r"sampling\.metric_points"):
         make_config("our", overrides={"sampling.metric_points": 3, **TINY})
 
 
@@ -220,9 +221,9 @@ def test_late_atlas_points_take_over_at_late_from(sample) -> None:
         trainer.step()
     n_p = config.model.n_patches
     assert per_patch == [200 // n_p] * 5 + [400 // n_p] * 5
-    with pytest.raises(ValueError, match="sampling.late_atlas_points"):
+    with pytest.raises(ValueError, match=r"sampling\.late_atlas_points"):
         make_config("our", overrides={"sampling.late_atlas_points": 2, **TINY})
-    with pytest.raises(ValueError, match="sampling.late_from"):
+    with pytest.raises(ValueError, match=r"sampling\.late_from"):
         make_config("our", overrides={"sampling.late_from": 1.5, **TINY})
 
 
@@ -276,7 +277,7 @@ def test_bfloat16_precision_trains_and_is_checked(sample, tmp_path) -> None:
     assert history[-1]["chamfer"] < 0.5 * history[0]["chamfer"]
     with np.load(tmp_path / "reconstruction.npz") as rec:
         assert rec["points"].dtype == np.float32 and np.isfinite(rec["points"]).all()
-    with pytest.raises(ValueError, match="schedule.precision"):
+    with pytest.raises(ValueError, match=r"schedule\.precision"):
         make_config("our", overrides={"schedule.precision": "float16"})
 
 

@@ -53,7 +53,7 @@ def test_window_end_from_steps_per_frame() -> None:
     with_floor = config.replace({"schedule.iterations_per_frame": 170})  # 175 frames: 29,750 steps
     assert effective_window_end(with_floor, 175) == 0.65
     assert effective_window_end(config.replace({"progressive.frame_steps": 0}), 35) == 0.75
-    with pytest.raises(ValueError, match="progressive.frame_steps"):
+    with pytest.raises(ValueError, match=r"progressive\.frame_steps"):
         make_config("our", overrides={"progressive.frame_steps": -1})
 
 

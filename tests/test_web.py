@@ -212,7 +212,7 @@ def test_sample_job_submitted_through_the_page_finishes(server: str, sample_job:
     job = httpx.get(f"{server}/api/v1/jobs/{sample_job['id']}", timeout=10).json()
     assert job["status"] == "succeeded"
     assert job["n_frames"] == SAMPLE_FRAMES
-    assert job["total_iterations"] == SAMPLE_ITERATIONS + int(TINY["refine_iterations"])
+    assert job["total_iterations"] == SAMPLE_ITERATIONS + int(TINY["refine.steps"])
     seen = sample_job["progress_seen"]
     assert seen[-1] == 100
     assert all(b >= a for a, b in itertools.pairwise(seen)), \
@@ -481,7 +481,7 @@ def test_drop_frame_files_upload_and_cancel(server: str, page, tmp_path: Path) -
     jid = page.url.rsplit("/", 1)[-1]
     job = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()
     assert job["n_frames"] == 3
-    assert job["total_iterations"] == 100000 + int(TINY["refine_iterations"])
+    assert job["total_iterations"] == 100000 + int(TINY["refine.steps"])
     page.wait_for_function("window.tcsrJob.job && window.tcsrJob.job.status === 'running'",
                            timeout=60_000)
     page.locator(".job-actions button[data-act=cancel]").click()

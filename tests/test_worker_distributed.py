@@ -97,10 +97,10 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         done = c.wait(jid, timeout=240)
         assert done["status"] == "succeeded", (done["error"], w3.output()[-3000:])
         assert done["attempts"] == 2 and done["worker"].startswith("w3@test")
-        assert done["iteration"] == total + TINY["refine_iterations"] and done["progress"] == 100
+        assert done["iteration"] == total + TINY["refine.steps"] and done["progress"] == 100
         its = [h["iteration"] for h in done["loss_history"]]
         assert its == sorted(set(its)), "loss history has duplicates or disorder"
-        assert its[-1] == total + TINY["refine_iterations"] and its[0] <= 20
+        assert its[-1] == total + TINY["refine.steps"] and its[0] <= 20
         report = json.loads(c.download(jid, "report.json", tmp_path / "r.json").read_text())
         assert report["threads"] == 1  # the worker's --threads
         # The quality report reaches the job's answer (PostgreSQL's JSON column).

@@ -43,7 +43,8 @@ from solver.methods import has_surface
 
 METHODS = tuple(_REGISTRY)
 SURFACE_METHODS = tuple(n for n, m in _REGISTRY.items() if m.surface)
-__all__ = ["MAX_LIST_LENGTH", "METHODS", "NRICP_STRATEGIES", "PRESETS", "SURFACE_METHODS", "SolverConfig",
+__all__ = ["MAX_LIST_LENGTH", "METHODS", "NRICP_STRATEGIES", "PRESETS", "SURFACE_METHODS",
+           "SolverConfig",
            "decoder_parameters", "effective_iterations", "effective_window_end", "has_surface",
            "make_config", "parameter_schema", "total_steps"]
 
