@@ -66,9 +66,9 @@ def run_row(args: argparse.Namespace) -> dict:
     """One (sequence, variant, method) row, in this process."""
     import torch
 
-    from solver.api import run_reconstruction
     from solver.config import make_config
     from solver.evaluation import evaluate_atlas
+    from solver.run import run_reconstruction
 
     if args.threads:
         torch.set_num_threads(args.threads)

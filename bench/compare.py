@@ -138,9 +138,9 @@ def icp_match(clouds: list[np.ndarray], seed: int) -> Match:
 
 
 def run_atlas(method: str, gt, clouds, args) -> dict:
-    from solver.api import run_reconstruction
     from solver.config import make_config
     from solver.evaluation import evaluate_atlas
+    from solver.run import run_reconstruction
 
     config = make_config(method, args.preset, {"seed": args.seed})
     with tempfile.TemporaryDirectory() as tmp:

@@ -29,8 +29,9 @@ from bench.accuracy import prepare
 def main() -> int:
     import torch
 
-    from solver.api import Progress, refine_seconds_prior, run_reconstruction
     from solver.config import make_config
+    from solver.pipelines.atlas import refine_seconds_prior
+    from solver.run import Progress, run_reconstruction
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("sequence")

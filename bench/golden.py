@@ -29,22 +29,25 @@ TCSR = str(Path(sys.executable).with_name("tcsr"))
 
 # Tiny but complete: every stage of each method runs (the atlas methods'
 # refinement and recovery included).
-ATLAS = ["--iterations", "40", "--n-patches", "4", "--code-size", "32",
-         "--encoder-widths", "16", "32", "--decoder-widths", "32", "32",
-         "--points-per-frame", "100", "--atlas-points", "100", "--late-atlas-points", "200",
-         "--metric-points", "8", "--mesh-resolution", "6", "--eval-points", "200",
-         "--max-input-points", "400", "--log-every", "10", "--refine-iterations", "10",
-         "--progressive-frame-steps", "5"]
+ATLAS = ["--iterations", "40", "--set", "model.n_patches=4", "--set", "model.code_size=32",
+         "--set", "model.encoder_widths=16,32", "--set", "model.decoder_widths=32,32",
+         "--set", "sampling.points_per_frame=100", "--set", "sampling.atlas_points=100",
+         "--set", "sampling.late_atlas_points=200", "--set", "sampling.metric_points=8",
+         "--set", "outputs.mesh_resolution=6", "--set", "outputs.eval_points=200",
+         "--set", "input.max_points=400", "--set", "outputs.log_every=10",
+         "--set", "refine.steps=10", "--set", "progressive.frame_steps=5"]
 RUNS: dict[str, list[str]] = {
     "our": ["--method", "our", *ATLAS],
-    "our-recovery": ["--method", "our", *ATLAS, "--recovery-attempts", "1",
-                     "--quality-strain-check", "0", "--quality-strain-poor", "0"],
+    "our-recovery": ["--method", "our", *ATLAS, "--set", "quality.recovery_attempts=1",
+                     "--set", "quality.strain_check=0", "--set", "quality.strain_poor=0"],
     "atlasnet": ["--method", "atlasnet", *ATLAS],
     "dsr": ["--method", "dsr", *ATLAS],
-    "nricp": ["--method", "nricp", "--nricp-source-points", "100", "--max-input-points", "400"],
-    "cc": ["--method", "cc", "--iterations", "30", "--code-size", "32",
-           "--encoder-widths", "16", "32", "--decoder-widths", "32", "32",
-           "--points-per-frame", "100", "--max-input-points", "400", "--log-every", "10"],
+    "nricp": ["--method", "nricp", "--set", "nricp.source_points=100",
+              "--set", "input.max_points=400"],
+    "cc": ["--method", "cc", "--iterations", "30", "--set", "model.code_size=32",
+           "--set", "model.encoder_widths=16,32", "--set", "model.decoder_widths=32,32",
+           "--set", "sampling.points_per_frame=100", "--set", "input.max_points=400",
+           "--set", "outputs.log_every=10"],
 }
 
 

@@ -3,7 +3,7 @@
 A reconstruction whose frames stop agreeing usually breaks early: between two
 neighbouring frames of the initial window, or while the window widens (the
 crane's bad seeds, docs/SOLVER.md fifth and seventh rounds). This drives a
-`Trainer` exactly as `solver.api.run_reconstruction` does (same preparation,
+`Trainer` exactly as `solver.run.run_reconstruction` does (same preparation,
 same seed, so the same trajectory) for the first `--steps` steps, and every
 `--every` steps scores each pair of neighbouring frames inside the window with
 the EVALUATION.md protocol (AUC of the pair's vertex matches), and with
@@ -81,9 +81,9 @@ def main() -> None:
 
     import torch
 
-    from solver.api import prepare_training
     from solver.config import make_config
     from solver.optimize import Trainer
+    from solver.pipelines.atlas import prepare_training
     from solver.reconstruction import Reconstruction
     from solver.sequence import validate_frames
 

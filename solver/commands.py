@@ -28,13 +28,16 @@ def add_reconstruct_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--threads", type=int, default=0,
                    help="CPU threads (default 0: every core this process may run on)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tun = p.add_argument_group("solver parameters (defaults from the preset)")
     for name, spec in parameter_schema().items():
-        flag = "--" + name.replace("_", "-")
+        if not spec["public"]:
+            continue
+        flag = "--" + name.split(".")[-1].replace("_", "-")
         if spec["type"] == "bool":
             tun.add_argument(flag, dest=name, default=None,
                              type=lambda s: s.lower() in ("1", "true", "yes", "on"),
-                             metavar="BOOL", help=f"{spec['description']} (default {spec['default']})")
+                             metavar="BOOL", help=f"{spec['description']}")
         elif spec["type"].startswith("list"):
             tun.add_argument(flag, dest=name, default=None, nargs="+",
                              help=f"{spec['description']} (default {spec['default']})")
@@ -47,13 +50,16 @@ def add_reconstruct_command(subparsers: argparse._SubParsersAction) -> None:
 def _run_reconstruct(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from solver.api import Cancelled, Progress, run_reconstruction
     from solver.config import make_config
+    from solver.run import Cancelled, Progress, run_reconstruction
     from solver.sequence import SequenceError, load_sequence
     from solver.threads import job_threads, use_threads
 
-    overrides = {name: getattr(args, name) for name in parameter_schema()
-                 if getattr(args, name) is not None}
+    overrides = {name: getattr(args, name) for name, spec in parameter_schema().items()
+                 if spec["public"] and getattr(args, name) is not None}
+    for pair in args.set:
+        key, _, value = pair.partition("=")
+        overrides[key] = value
     try:
         config = make_config(args.method, args.preset, overrides)
         sequence = load_sequence(Path(args.input))

@@ -29,6 +29,7 @@ validation against ground truth.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,6 +56,12 @@ class QualitySettings:
     frame_poor: float = 0.13
     coverage_distance: float = 0.03
     coverage_check: float = 0.02
+
+
+def settings_from(config: Any) -> QualitySettings:
+    """The report's settings with a run's thresholds (its `quality` section)."""
+    return QualitySettings(frame_check=config.quality.strain_check,
+                           frame_poor=config.quality.strain_poor)
 
 
 def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float

@@ -9,12 +9,12 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from solver.api import Cancelled, run_reconstruction
 from solver.baselines.cc import CCTrainer, DeformationNet, cc_losses, chain, random_triplets
 from solver.baselines.nricp import KnnGraph, NricpMatcher, NricpParams, register, rigid_icp
 from solver.config import make_config
 from solver.evaluation import evaluate_matches, normalise_vertices
 from solver.quality import QualityReport, judge_motion, motion_fit
+from solver.run import Cancelled, run_reconstruction
 from solver.samples import make_sample
 
 

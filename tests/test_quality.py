@@ -10,9 +10,9 @@ import pytest
 from scipy.cluster.vq import kmeans2
 from scipy.spatial import cKDTree
 
-from solver.api import run_reconstruction
 from solver.config import make_config
 from solver.quality import QualitySettings, assess, frame_ranges, seam_strain, vertex_strain
+from solver.run import run_reconstruction
 from solver.samples import make_sample
 
 
@@ -183,7 +183,7 @@ def test_the_cli_prints_the_verdict(tmp_path) -> None:
 
 
 def test_a_run_stopped_in_its_second_attempt_resumes_there(tmp_path) -> None:
-    from solver.api import Cancelled
+    from solver.run import Cancelled
 
     sample = make_sample("walker", n_frames=6, n_points=600, seed=0)
     config = make_config("our", overrides={"schedule.iterations": 20,

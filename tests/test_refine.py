@@ -128,8 +128,8 @@ def test_the_fast_preset_refines_and_the_baselines_do_not() -> None:
 
 
 def test_run_reconstruction_writes_the_refined_surface(tmp_path) -> None:
-    from solver.api import run_reconstruction
     from solver.correspondence import CorrespondenceMaps
+    from solver.run import run_reconstruction
     from solver.samples import make_sample
 
     sample = make_sample("walker", n_frames=4, n_points=500, seed=0)
@@ -172,7 +172,7 @@ def test_run_reconstruction_writes_the_refined_surface(tmp_path) -> None:
 
 
 def test_no_refinement_leaves_no_unrefined_surface(tmp_path) -> None:
-    from solver.api import run_reconstruction
+    from solver.run import run_reconstruction
     from solver.samples import make_sample
 
     sample = make_sample("walker", n_frames=3, n_points=400, seed=0)

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from solver.api import Cancelled, run_reconstruction
 from solver.config import make_config
 from solver.correspondence import CorrespondenceMaps, map_frame
 from solver.evaluation import evaluate_atlas, normalisation
+from solver.run import Cancelled, run_reconstruction
 from solver.samples import make_sample
 from solver.sequence import SequenceError
 
@@ -314,8 +314,8 @@ def test_long_sequences_get_at_least_iterations_per_frame(sample, tmp_path) -> N
 def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path) -> None:
     """A Trainer on prepare_training's output follows run_reconstruction's
     trajectory exactly (bench/window_probe.py relies on it)."""
-    from solver.api import prepare_training
     from solver.optimize import Trainer
+    from solver.pipelines.atlas import prepare_training
     from solver.reconstruction import Reconstruction
 
     # The atlas's own sample: without the refinement that follows training.

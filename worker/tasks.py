@@ -5,7 +5,7 @@ one (service.jobs.claim_next; the message's own unless another user's turn
 comes first), with a lease whose fencing token every later write checks (the
 row's progress, the checkpoints, the assets), so a redelivered or duplicated
 message does no harm and a run whose job was taken over writes nothing more. It
-runs `solver.api.run_reconstruction` with callbacks that write progress to the
+runs `solver.run.run_reconstruction` with callbacks that write progress to the
 row (at most every `progress_every_s`) and check the cancel flag, beats a
 heartbeat, resumes from the run folder's checkpoint when there is one, then
 writes the assets (GLBs, NPZ copies), the correspondence maps and the metrics,
@@ -159,7 +159,7 @@ class JobRunner:
             yield
 
     def progress(self, p: Any) -> None:
-        """Progress callback of the solver (solver.api.Progress)."""
+        """Progress callback of the solver (solver.run.Progress)."""
         entry = {"iteration": int(p.iteration), "elapsed_s": float(p.elapsed_s),
                  "losses": {k: float(v) for k, v in (p.losses or {}).items()}}
         if entry["losses"]:
@@ -257,8 +257,8 @@ class JobRunner:
         return result
 
     def _run(self, job: Job) -> str:
-        from solver.api import Cancelled, run_reconstruction
         from solver.config import SolverConfig, has_surface
+        from solver.run import Cancelled, run_reconstruction
         from solver.threads import job_threads, use_threads
 
         settings = self.ctx.settings

@@ -1,4 +1,5 @@
-"""Run a reconstruction end to end: validate, optimise, sample, write outputs.
+"""The atlas methods' pipeline (our, atlasnet, dsr): validate, optimise (with
+recovery), refine, sample, write outputs.
 
 The output folder's layout is documented in docs/CONTRACTS.md; everything but
 the checkpoint is numpy or JSON, readable without torch.
@@ -7,16 +8,14 @@ the checkpoint is numpy or JSON, readable without torch.
 from __future__ import annotations
 
 import json
-import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-import solver
 from solver.align import align_sequence
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations, effective_window_end, total_steps
@@ -28,14 +27,15 @@ from solver.correspondence import (
 )
 from solver.eta import StepClock
 from solver.files import atomic_write, remove
-from solver.optimize import Cancelled, Trainer, normalise_frames, resolve_device, resolve_precision
-from solver.quality import QualityReport, QualitySettings, assess, vertex_strain
+from solver.optimize import Trainer, normalise_frames, resolve_device, resolve_precision
+from solver.outputs import Progress, run_facts, save_npz, subsample, write_report
+from solver.quality import QualityReport, assess, settings_from, vertex_strain
 from solver.reconstruction import Reconstruction
 from solver.refine import RefineSettings, refine_surface
 from solver.sequence import validate_frames
 from solver.uv import dense_uv
 
-__all__ = ["Cancelled", "PreparedInput", "Progress", "prepare_training", "run_reconstruction"]
+__all__ = ["PreparedInput", "prepare_training", "run_atlas"]
 
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
 REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refine)
@@ -48,33 +48,6 @@ def refine_seconds_prior(config: SolverConfig, n_frames: int) -> float:
     """The refinement's expected seconds (0 when it is off), before it starts."""
     return (REFINE_SECONDS_PER_VERTEX_STEP * config.refine.steps * n_frames
             * config.model.n_patches * config.outputs.mesh_resolution**2)
-
-
-@dataclass
-class Progress:
-    """A progress report. fraction is 0..1 of the whole run and never decreases."""
-
-    stage: str  # preparing, optimising, sampling, writing, done
-    iteration: int
-    total: int
-    fraction: float
-    losses: dict[str, float] = field(default_factory=dict)
-    elapsed_s: float = 0.0
-    eta_s: float | None = None
-
-
-def _save_npz(path: Path, **arrays: np.ndarray) -> None:
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
-
-    atomic_write(path, write)
-
-
-def quality_settings(config: SolverConfig) -> QualitySettings:
-    """The quality report's settings with the config's thresholds."""
-    return QualitySettings(frame_check=config.quality.strain_check,
-                           frame_poor=config.quality.strain_poor)
 
 
 def _dense_surface(grid: np.ndarray, patch_ok: np.ndarray, dense: int = 40) -> list[np.ndarray]:
@@ -136,14 +109,8 @@ def prepare_training(
                      f"steps: one more frame every {config.progressive.frame_steps} steps")
         config = config.replace({"progressive.end": window_end})
     rng = np.random.default_rng(config.seed)
-    kept = []
-    for k, frame in enumerate(frames):
-        if len(frame) > config.input.max_points:
-            idx = np.sort(rng.choice(len(frame), config.input.max_points, replace=False))
-            frame = frame[idx]
-            notes.append(f"frame {k}: subsampled to {config.input.max_points} points")
-        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
-    frames = kept
+    frames, subsampled = subsample(frames, config.input.max_points, rng)
+    notes += subsampled
     normalised, centre, scale = normalise_frames(frames)
     rotations = translations = None
     if config.start.align_frames:
@@ -228,7 +195,7 @@ class _Attempts:
         patch_ok = recon.patch_ok()
         points, _, patch = recon.scoring_sample(patch_ok)
         quality, _, _ = assess(points, patch, p.frames, patch_ok=patch_ok,
-                               settings=quality_settings(p.config))
+                               settings=settings_from(p.config))
         return _Attempt(k, trainer.config.seed, trainer, recon, patch_ok, quality)
 
     def train(self, on_log, should_stop) -> _Attempt:
@@ -276,38 +243,17 @@ class _Attempts:
         remove(self.best_path)
 
 
-def run_reconstruction(
+def run_atlas(
     frames: list[np.ndarray],
     config: SolverConfig,
-    outdir: Path | str,
+    outdir: Path,
     *,
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     resume: bool = False,
     device: str | None = None,
 ) -> dict:
-    """Reconstruct a sequence and write its outputs to `outdir`.
-
-    Args:
-        frames: T arrays (N_k, 3), user coordinates.
-        config: from solver.config.make_config.
-        outdir: created if missing.
-        progress: called with `Progress` every config.outputs.log_every iterations.
-        should_stop: checked between steps; True writes a checkpoint and
-            raises Cancelled.
-        resume: continue from outdir/checkpoint.pt when it exists.
-        device: overrides config.device.
-    Returns:
-        The report (also written to outdir/report.json).
-    Raises:
-        SequenceError: bad input, before any optimisation.
-        Cancelled: should_stop returned True.
-    """
-    if config.method in ("nricp", "cc"):  # baselines without an atlas: solver.baselines.run
-        from solver.baselines.run import run_baseline
-
-        return run_baseline(frames, config, outdir, progress=progress, should_stop=should_stop,
-                            device=device)
+    """Run an atlas method; the arguments and the report of solver.run.run_reconstruction."""
     started = time.monotonic()
     frames = validate_frames(frames)
     outdir = Path(outdir)
@@ -333,7 +279,7 @@ def run_reconstruction(
                               losses or {}, time.monotonic() - started, eta))
 
     report_progress("preparing", 0, 0.0)
-    _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
+    save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
     attempts = _Attempts(prepared, outdir, resume, notes)
     while True:
         k = attempts.current
@@ -369,7 +315,7 @@ def run_reconstruction(
     grid, uv_axis = recon.surface_grid()
     refinement = None
     if refining:
-        _save_npz(outdir / "surface_unrefined.npz", grid=grid, uv_axis=uv_axis,
+        save_npz(outdir / "surface_unrefined.npz", grid=grid, uv_axis=uv_axis,
                   patch_ok=patch_ok)
 
         def on_refine_log(step: int, losses: dict[str, float], elapsed: float) -> None:
@@ -398,33 +344,23 @@ def run_reconstruction(
 
     quality, strain, measured = assess(points, patch, frames, patch_ok=patch_ok,
                                        surface=_dense_surface(grid, patch_ok),
-                                       settings=quality_settings(config))
+                                       settings=settings_from(config))
     per_vertex = vertex_strain(strain, measured, patch, uv, patch_ok, grid.shape[2])
 
     report_progress("writing", total, OPTIMISING_SHARE + 0.04)
-    _save_npz(outdir / "quality.npz", strain=per_vertex,
+    save_npz(outdir / "quality.npz", strain=per_vertex,
               frame_strain=np.array([f["strain"] for f in quality.frames], dtype=np.float32),
               frame_check=np.float32(quality.settings["frame_check"]),
               frame_poor=np.float32(quality.settings["frame_poor"]))
-    _save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
-    _save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
+    save_npz(outdir / "reconstruction.npz", points=points, uv=uv, patch=patch)
+    save_npz(outdir / "surface.npz", grid=grid, uv_axis=uv_axis, patch_ok=patch_ok)
     atomic_write(outdir / "correspondences.npz", lambda tmp: maps.save(tmp))
     report = {
-        "tcsr_version": solver.__version__,
-        "method": config.method,
-        "preset": config.preset,
-        "seed": config.seed,
-        "config": config.to_dict(),
-        "device": str(dev),
+        **run_facts(config, str(dev), torch.get_num_threads(), frames, started),
         "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "host": platform.node(),
-        "frames": len(frames),
-        "points_per_frame": [len(f) for f in frames],
         "iterations": state.iteration,
         "optimisation_s": round(state.elapsed_s, 3),
         "encoder_constant_from": state.encoder_constant_from,
-        "wall_s": round(time.monotonic() - started, 3),
         "normalisation": {"centre": centre.tolist(), "scale": scale},
         "alignment": None if rotations is None else {
             "rotations": rotations.tolist(), "translations": translations.tolist()},
@@ -434,10 +370,6 @@ def run_reconstruction(
         "quality": {**quality.as_dict(), "attempts": attempts.log},
         "notes": notes,
     }
-
-    def write_report(tmp: Path) -> None:
-        tmp.write_text(json.dumps(report, indent=1))
-
-    atomic_write(outdir / "report.json", write_report)
+    write_report(outdir, report)
     report_progress("done", total, 1.0)
     return report

@@ -1,4 +1,4 @@
-"""Run a baseline (nricp or cc) on a sequence and write its output folder.
+"""The point-tracking pipeline (nricp, cc): run the method and write its output folder.
 
 The baselines have no atlas and no surface: they predict where points of one
 frame land in another. The output folder tracks the points of a reference
@@ -23,21 +23,19 @@ The benchmark's pair-wise scores (bench/compare.py) call the matchers directly.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy.spatial import cKDTree
 
-import solver
-from solver.api import Progress, _save_npz, quality_settings
 from solver.baselines.nricp import NricpMatcher, NricpParams
 from solver.config import SolverConfig
-from solver.files import atomic_write
 from solver.optimize import Cancelled, normalise_frames, resolve_device
-from solver.quality import assess, judge_motion, motion_fit
+from solver.outputs import Progress, run_facts, save_npz, subsample, write_report
+from solver.quality import assess, judge_motion, motion_fit, settings_from
 from solver.sequence import validate_frames
 
 BASELINES = ("nricp", "cc")
@@ -59,13 +57,14 @@ def nricp_params(config: SolverConfig) -> NricpParams:
                        k=config.nricp.neighbours, seed=config.seed)
 
 
-def run_baseline(
+def run_tracking(
     frames: list[np.ndarray],
     config: SolverConfig,
-    outdir: Path | str,
+    outdir: Path,
     *,
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    resume: bool = False,
     device: str | None = None,
 ) -> dict:
     """Run config.method ("nricp" or "cc") on frames (T arrays (N_k, 3)) and
@@ -73,9 +72,10 @@ def run_baseline(
 
     Raises SequenceError for bad input, ValueError for a bad reference frame,
     Cancelled when should_stop() returns True (between frames or steps).
+    There is no checkpoint: `resume` starts again.
     """
     if config.method not in BASELINES:
-        raise ValueError(f"run_baseline runs {BASELINES}, not {config.method!r}")
+        raise ValueError(f"run_tracking runs {BASELINES}, not {config.method!r}")
     started = time.monotonic()
     frames = validate_frames(frames)
     if len(frames) < 2:
@@ -83,14 +83,7 @@ def run_baseline(
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(config.seed)
-    notes: list[str] = []
-    kept = []
-    for k, frame in enumerate(frames):
-        if len(frame) > config.input.max_points:
-            frame = frame[np.sort(rng.choice(len(frame), config.input.max_points, replace=False))]
-            notes.append(f"frame {k}: subsampled to {config.input.max_points} points")
-        kept.append(np.ascontiguousarray(frame, dtype=np.float32))
-    frames = kept
+    frames, notes = subsample(frames, config.input.max_points, rng)
     ref = reference_index(config, len(frames))
     normalised, centre, scale = normalise_frames(frames)
     total = len(frames) + (config.schedule.iterations if config.method == "cc" else 0)
@@ -107,10 +100,10 @@ def run_baseline(
             raise Cancelled(f"cancelled {where}")
 
     report("preparing", 0)
-    _save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
+    save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
     history: list[dict[str, float]] = []
     iterations = 0
-    dev = "cpu"
+    dev, threads = "cpu", None  # nricp: numpy and scipy only
     if config.method == "nricp":
         match = NricpMatcher(normalised, nricp_params(config)).match
     else:
@@ -118,6 +111,7 @@ def run_baseline(
 
         torch_device = resolve_device(device or config.device)
         dev = str(torch_device)
+        threads = torch.get_num_threads()
         trainer = CCTrainer(normalised, config, torch_device)
         trainer.run(on_log=lambda it, losses: report("optimising", it, losses),
                     should_stop=should_stop)
@@ -139,29 +133,21 @@ def run_baseline(
         d, m = cKDTree(points[k]).query(frame)
         track.append(m.astype(np.int64))
         distance.append(d.astype(np.float32))
-    _save_npz(outdir / "reconstruction.npz", points=points, reference=np.int64(ref),
+    save_npz(outdir / "reconstruction.npz", points=points, reference=np.int64(ref),
               source_index=source_index.astype(np.int64))
-    _save_npz(outdir / "correspondences.npz",
+    save_npz(outdir / "correspondences.npz",
               offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
               track=np.concatenate(track), distance=np.concatenate(distance))
     # Tracked points have no patches: every point is its own, so the strain
     # measures how far each one moves against its neighbours (solver.quality).
     quality, _, _ = assess(points, np.arange(points.shape[1]), frames, surface=list(points),
-                           settings=quality_settings(config))
+                           settings=settings_from(config))
     motion = motion_fit(points, ref, frames)
     judge_motion(quality, motion)
     result = {
-        "tcsr_version": solver.__version__,
-        "method": config.method,
-        "preset": config.preset,
-        "seed": config.seed,
-        "config": config.to_dict(),
-        "device": dev,
-        "frames": len(frames),
-        "points_per_frame": sizes,
+        **run_facts(config, dev, threads, frames, started),
         "reference_frame": ref,
         "iterations": iterations,
-        "wall_s": round(time.monotonic() - started, 3),
         "normalisation": {"centre": centre.tolist(), "scale": scale},
         "surface": False,
         "history": history,
@@ -170,6 +156,6 @@ def run_baseline(
              "strain": quality.score}]},
         "notes": notes,
     }
-    atomic_write(outdir / "report.json", lambda tmp: tmp.write_text(json.dumps(result, indent=1)))
+    write_report(outdir, result)
     report("done", total)
     return result
