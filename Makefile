@@ -10,7 +10,9 @@ serve: setup
 
 test: setup
 	.venv/bin/ruff check .
+	cd web && npm run --silent lint
 	.venv/bin/python -m pytest $(PYTEST_ARGS)
 
 lint: setup
 	.venv/bin/ruff check .
+	cd web && npm run --silent lint
