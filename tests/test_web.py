@@ -58,7 +58,7 @@ BACKGROUND = np.array([0xF4, 0xF5, 0xF7])
 
 # Reads the viewer's WebGL canvas (preserveDrawingBuffer) scaled to 96 x 64 RGBA.
 CANVAS_PIXELS = """() => {
-  const v = window.tcsrViewer; v.renderNow();
+  const v = window.__tcsr.viewer; v.renderNow();
   const o = document.createElement('canvas'); o.width = 96; o.height = 64;
   const ctx = o.getContext('2d'); ctx.drawImage(v.canvas, 0, 0, 96, 64);
   return Array.from(ctx.getImageData(0, 0, 96, 64).data);
@@ -185,7 +185,7 @@ def sample_job(server: str, browser) -> dict:
         deadline = time.monotonic() + 150
         shot_running = False
         while True:
-            state = pg.evaluate("() => { const j = window.tcsrJob && window.tcsrJob.job;"
+            state = pg.evaluate("() => { const j = window.__tcsr?.job?.job;"
                                 " return j ? [j.status, Number(document.querySelector("
                                 "'[data-testid=job-progress]').value)] : null; }")
             if state:
@@ -199,7 +199,7 @@ def sample_job(server: str, browser) -> dict:
             pg.wait_for_timeout(500)
         body = pg.inner_text("body")
         assert state[0] == "succeeded", f"the job ended {state[0]}: {body[:2000]}"
-        pg.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready", timeout=60_000)
+        pg.wait_for_function("window.__tcsr?.viewer?.ready", timeout=60_000)
         pg.wait_for_timeout(300)
         _shot(pg, "3-job-done")
         return {"id": job_id, "progress_seen": seen, "page_text": body}
@@ -222,11 +222,11 @@ def test_sample_job_submitted_through_the_page_finishes(server: str, sample_job:
 def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> None:
     job = httpx.get(f"{server}/api/v1/jobs/{sample_job['id']}", timeout=10).json()
     page.goto(f"{server}/#/jobs/{sample_job['id']}")
-    page.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready", timeout=60_000)
-    assert page.evaluate("tcsrViewer.morphTargetCount") == job["n_frames"] == SAMPLE_FRAMES
-    assert page.evaluate("tcsrViewer.frameCount") == SAMPLE_FRAMES
+    page.wait_for_function("window.__tcsr?.viewer?.ready", timeout=60_000)
+    assert page.evaluate("__tcsr.viewer.morphTargetCount") == job["n_frames"] == SAMPLE_FRAMES
+    assert page.evaluate("__tcsr.viewer.frameCount") == SAMPLE_FRAMES
     # The loss curves were drawn from the job's history.
-    assert page.evaluate("window.tcsrJob.chart.pointCount") > 0
+    assert page.evaluate("window.__tcsr.job.chart.pointCount") > 0
 
     first = _pixels(page)
     fg = _foreground(first)
@@ -234,14 +234,21 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
 
     slider = page.locator("[data-testid=frame-slider]")
     slider.fill(str(SAMPLE_FRAMES - 1))
-    page.wait_for_function(f"tcsrViewer.frame === {SAMPLE_FRAMES - 1}")
+    page.wait_for_function(f"__tcsr.viewer.frame === {SAMPLE_FRAMES - 1}")
     assert page.inner_text(".frame-label").startswith(f"{SAMPLE_FRAMES} / {SAMPLE_FRAMES}")
+    # The slider sets the mixer's time to that frame's key in the GLB's clip exactly:
+    # the weights are one-hot on the frame, with no blend of its neighbours.
+    time, keys, weights = page.evaluate(
+        "(() => { const v = __tcsr.viewer, p = v.playback; return [p.action.time,"
+        " p.frameTimes, Array.from(v.mesh.morphTargetInfluences)]; })()")
+    assert len(keys) == SAMPLE_FRAMES and time == keys[-1]
+    assert weights == [0] * (SAMPLE_FRAMES - 1) + [1]
     last = _pixels(page)
     changed = (np.abs(last - first).sum(axis=2) > 24).mean()
     assert changed > 0.005, f"moving the frame slider changed only {changed:.4f} of the pixels"
     _shot(page, "4-viewer-last-frame")
     slider.fill("0")
-    page.wait_for_function("tcsrViewer.frame === 0")
+    page.wait_for_function("__tcsr.viewer.frame === 0")
     again = _pixels(page)
     assert np.abs(again - first).max() <= 8, "frame 0 is not drawn the same way twice"
 
@@ -254,12 +261,12 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
     page.select_option("[data-testid=display-mode]", "texture")
 
     # The input point cloud of the current frame.
-    page.wait_for_function("tcsrViewer.pointClouds && tcsrViewer.pointClouds.length === "
+    page.wait_for_function("__tcsr.viewer.pointClouds && __tcsr.viewer.pointClouds.length === "
                            f"{SAMPLE_FRAMES}", timeout=30_000)
     page.check("[data-testid=show-points]")
     with_points = _pixels(page)
     assert np.abs(with_points - first).sum(axis=2).max() > 24, "the point overlay drew nothing"
-    n_points = page.evaluate("tcsrViewer.pointsObject.geometry.attributes.position.count")
+    n_points = page.evaluate("__tcsr.viewer.pointsObject.geometry.attributes.position.count")
     assert n_points == SAMPLE_POINTS
     page.uncheck("[data-testid=show-points]")
 
@@ -270,12 +277,12 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
     box = page.locator("[data-testid=viewer-canvas] canvas").bounding_box()
     page.mouse.click(box["x"] + (x + 0.5) / 96 * box["width"],
                      box["y"] + (y + 0.5) / 64 * box["height"])
-    page.wait_for_function("tcsrViewer.picked !== null", timeout=5000)
-    p0 = np.array(page.evaluate("tcsrViewer.pickedPosition().toArray()"))
+    page.wait_for_function("__tcsr.viewer.picked !== null", timeout=5000)
+    p0 = np.array(page.evaluate("__tcsr.viewer.pickedPosition().toArray()"))
     slider.fill(str(SAMPLE_FRAMES - 1))
-    page.wait_for_function(f"tcsrViewer.frame === {SAMPLE_FRAMES - 1}")
-    p1 = np.array(page.evaluate("tcsrViewer.pickedPosition().toArray()"))
-    path = np.array(page.evaluate("tcsrViewer.trajectoryPoints.map(p => p.toArray())"))
+    page.wait_for_function(f"__tcsr.viewer.frame === {SAMPLE_FRAMES - 1}")
+    p1 = np.array(page.evaluate("__tcsr.viewer.pickedPosition().toArray()"))
+    path = np.array(page.evaluate("__tcsr.viewer.trajectoryPoints.map(p => p.toArray())"))
     assert path.shape == (SAMPLE_FRAMES, 3)
     np.testing.assert_allclose(path[0], p0, atol=1e-4)
     np.testing.assert_allclose(path[-1], p1, atol=1e-4)
@@ -284,10 +291,10 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
 
     # Play advances the frames.
     page.click("[data-testid=play]")
-    page.wait_for_function(f"tcsrViewer.playing && tcsrViewer.frame !== {SAMPLE_FRAMES - 1}",
+    page.wait_for_function(f"__tcsr.viewer.playing && __tcsr.viewer.frame !== {SAMPLE_FRAMES - 1}",
                            timeout=10_000)
     page.click("[data-testid=play]")
-    assert page.evaluate("tcsrViewer.playing") is False
+    assert page.evaluate("__tcsr.viewer.playing") is False
 
     # Download links for every asset the API lists.
     assets = job["assets"]
@@ -295,6 +302,13 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
     hrefs = page.eval_on_selector_all("[data-testid=downloads] a", "as => as.map(a => a.href)")
     for name in assets:
         assert any(h.endswith(f"/assets/{name}") for h in hrefs), f"no download link for {name}"
+    # Each link is labelled with /info's description of that asset.
+    described = httpx.get(f"{server}/api/v1/info", timeout=10).json()["assets"]
+    labels = dict(zip(hrefs, page.eval_on_selector_all(
+        "[data-testid=downloads] a", "as => as.map(a => a.innerText)"), strict=True))
+    for name in ("animation.glb", "input.npz", "frames/0.glb"):
+        label = labels[next(h for h in hrefs if h.endswith(f"/assets/{name}"))]
+        assert label.startswith(described.get(name, described["frames/{k}.glb"])["description"])
     glb = httpx.get(hrefs[[h.endswith("animation.glb") for h in hrefs].index(True)], timeout=30)
     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
     # Metrics (the sample has ground truth), each with its meaning and unit
@@ -320,7 +334,7 @@ def test_viewer_shows_the_quality_report(server: str, sample_job: dict, page) ->
     assert quality["verdict"] == "check" and quality["attempts"] == 1
     assert quality["weak_frames"] == list(range(SAMPLE_FRAMES))
     page.goto(f"{server}/#/jobs/{sample_job['id']}")
-    page.wait_for_function("window.tcsrViewer && window.tcsrViewer.ready && tcsrViewer.quality",
+    page.wait_for_function("window.__tcsr?.viewer?.ready && __tcsr.viewer.quality",
                            timeout=60_000)
     banner = page.locator("[data-testid=quality]")
     assert banner.is_visible() and "Quality: check" in banner.inner_text()
@@ -329,7 +343,7 @@ def test_viewer_shows_the_quality_report(server: str, sample_job: dict, page) ->
     marks = page.locator("[data-testid=frame-marks] .frame-mark")
     assert marks.count() == SAMPLE_FRAMES
     marks.nth(2).click()
-    page.wait_for_function("tcsrViewer.frame === 2")
+    page.wait_for_function("__tcsr.viewer.frame === 2")
     # Colour by the per-vertex strain: the legend says what it is, the colours
     # change, and every vertex reads its own value from quality.npz.
     before = _pixels(page)
@@ -342,8 +356,8 @@ def test_viewer_shows_the_quality_report(server: str, sample_job: dict, page) ->
     with np.load(io.BytesIO(httpx.get(url, timeout=30).content)) as q:
         strain = q["strain"]
     shown = np.array(page.evaluate(
-        "Array.from({length: tcsrViewer.mesh.geometry.attributes.position.count},"
-        " (_, i) => tcsrViewer.strainAt(i))"))
+        "Array.from({length: __tcsr.viewer.mesh.geometry.attributes.position.count},"
+        " (_, i) => __tcsr.viewer.strainAt(i))"))
     kept = strain[2][np.array(job_patch_ok(server, sample_job["id"]))]
     np.testing.assert_allclose(np.sort(shown), np.sort(kept.ravel()), rtol=1e-6, atol=1e-7)
     page.select_option("[data-testid=display-mode]", "texture")
@@ -361,12 +375,22 @@ def test_jobs_list_shows_the_job(server: str, sample_job: dict, page) -> None:
     row.wait_for(timeout=10_000)
     assert "succeeded" in row.inner_text()
     assert row.locator("progress").get_attribute("value") == "100"
+    # The status filter offers the statuses /info lists.
+    statuses = httpx.get(f"{server}/api/v1/info", timeout=10).json()["statuses"]
+    options = page.eval_on_selector_all("[data-testid=status-filter] option",
+                                        "os => os.map(o => o.value)")
+    assert options == ["", *statuses]
     _shot(page, "7-jobs")
 
 
 def test_api_errors_reach_the_page_as_messages(server: str, page, tmp_path: Path) -> None:
     page.goto(f"{server}/")
     page.wait_for_selector("[data-testid=submit]")
+    # A format the server does not read (not in /info's formats) is flagged before upload.
+    mesh = tmp_path / "frame.off"
+    mesh.write_text("OFF\n0 0 0\n")
+    page.set_input_files("input.pick-files", [str(mesh)])
+    assert "unknown extension" in page.inner_text("[data-testid=chosen]")
     # A frame file that is not a point cloud: the server's 400 names the file.
     bad = tmp_path / "frame_000.xyz"
     bad.write_text("this is not a point cloud\n")
@@ -384,7 +408,7 @@ def test_api_errors_reach_the_page_as_messages(server: str, page, tmp_path: Path
     # A bad parameter: the 422 names the parameter.
     page.fill("#param-iterations", "-5")
     page.click("[data-testid=submit]")
-    page.wait_for_function("window.tcsrApp.messages.length >= 2", timeout=30_000)
+    page.wait_for_function("window.__tcsr.app.messages.length >= 2", timeout=30_000)
     text = page.locator("[data-testid=message-error]").last.inner_text()
     assert "iterations" in text, text
     assert page.url.endswith("/") or "#/jobs/" not in page.url
@@ -406,11 +430,18 @@ def test_open_a_glb_page_shows_downloaded_files(server: str, sample_job: dict, p
     page.goto(f"{server}/#/view")
     page.set_input_files("input.pick",
                          [str(tmp_path / "input.npz"), str(tmp_path / "animation.glb")])
-    page.wait_for_function("window.tcsrViewer && tcsrViewer.ready && tcsrViewer.pointClouds",
+    page.wait_for_function("window.__tcsr?.viewer?.ready && __tcsr.viewer.pointClouds",
                            timeout=30_000)
-    assert page.evaluate("tcsrViewer.morphTargetCount") == SAMPLE_FRAMES
-    sizes = page.evaluate("tcsrViewer.pointClouds.map(c => c.length / 3)")
+    assert page.evaluate("__tcsr.viewer.morphTargetCount") == SAMPLE_FRAMES
+    sizes = page.evaluate("__tcsr.viewer.pointClouds.map(c => c.length / 3)")
     assert sizes == [SAMPLE_POINTS] * SAMPLE_FRAMES
+    assert _foreground(_pixels(page)).mean() > 0.02
+    # One frame's GLB (no morph targets, no animation clip) is shown as a still frame.
+    one = tmp_path / "frame_0.glb"
+    one.write_bytes(httpx.get(f"{base}/frames/0.glb", timeout=30).content)
+    page.set_input_files("input.pick", [str(one)])
+    page.wait_for_function("__tcsr.viewer.morphTargetCount === 0", timeout=30_000)
+    assert page.evaluate("[__tcsr.viewer.frameCount, __tcsr.viewer.frame]") == [1, 0]
     assert _foreground(_pixels(page)).mean() > 0.02
     # A file that is not a GLB gets a message, not a blank page.
     junk = tmp_path / "broken.glb"
@@ -481,10 +512,10 @@ def test_drop_frame_files_upload_and_cancel(server: str, page, tmp_path: Path) -
     job = httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()
     assert job["n_frames"] == 3
     assert job["total_iterations"] == 100000 + int(TINY["refine_iterations"])
-    page.wait_for_function("window.tcsrJob.job && window.tcsrJob.job.status === 'running'",
+    page.wait_for_function("window.__tcsr?.job?.job?.status === 'running'",
                            timeout=60_000)
     page.locator(".job-actions button[data-act=cancel]").click()
-    page.wait_for_function("window.tcsrJob.job.status === 'canceled'", timeout=60_000)
+    page.wait_for_function("window.__tcsr.job.job.status === 'canceled'", timeout=60_000)
     page.locator("[data-testid=job-status]", has_text="canceled").wait_for(timeout=5_000)
     _shot(page, "10-job-canceled")
     assert httpx.get(f"{server}/api/v1/jobs/{jid}", timeout=10).json()["status"] == "canceled"

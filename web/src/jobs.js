@@ -1,7 +1,7 @@
 // The job list: status, live progress bar, elapsed and remaining time; cancel, restart, delete.
 
 import { api } from "./api.js";
-import { esc, formatDuration, progressOf, showMessage, statusBadge, TERMINAL } from "./ui.js";
+import { esc, formatDuration, progressOf, showMessage, statusBadge } from "./ui.js";
 
 /** Elapsed seconds of a job from whatever timing fields it has. */
 export function elapsedOf(job) {
@@ -19,21 +19,24 @@ export function createdOf(job) {
   return job?.timings?.created_at || job?.created_at || null;
 }
 
-export function etaOf(job) {
-  if (TERMINAL.has(job?.status)) return null;
+/** Seconds the job has left by its own estimate, or null (none, or it has stopped);
+ * server: contractsOf(/info). */
+export function etaOf(job, server) {
+  if (server.isTerminal(job?.status)) return null;
   const v = job?.eta_s ?? job?.estimated_time_left_s ?? job?.timings?.eta_s;
   return Number.isFinite(v) ? v : null;
 }
 
-/** Cancel / restart / delete buttons for a job; onDone() after a successful action. */
-export function actionButtons(job) {
-  const running = !TERMINAL.has(job.status);
+/** Cancel / restart / delete buttons for a job (wired by wireActions); server: contractsOf(/info). */
+export function actionButtons(job, server) {
+  const running = !server.isTerminal(job.status);
   return `
     <button type="button" data-act="cancel" data-id="${esc(job.id)}" ${running ? "" : "disabled"}>Cancel</button>
     <button type="button" data-act="restart" data-id="${esc(job.id)}" ${running ? "disabled" : ""}>Restart</button>
     <button type="button" data-act="delete" data-id="${esc(job.id)}" class="danger">Delete</button>`;
 }
 
+/** Make the buttons of actionButtons under root work; onDone(act, id) after a successful action. */
 export function wireActions(root, onDone) {
   root.querySelectorAll("button[data-act]").forEach((b) => b.addEventListener("click", async () => {
     const { act, id } = b.dataset;
@@ -51,13 +54,13 @@ export function wireActions(root, onDone) {
   }));
 }
 
-export function renderJobs(root) {
+/** The job list page; server: contractsOf(/info). Returns the page's cleanup. */
+export function renderJobs(root, server) {
   root.innerHTML = `
     <section class="card">
       <h1>Jobs</h1>
       <div class="filters">Show <select class="filter" data-testid="status-filter">
-        <option value="">all</option><option>queued</option><option>running</option>
-        <option>succeeded</option><option>failed</option><option>canceled</option></select></div>
+        <option value="">all</option>${server.statuses.map((st) => `<option>${esc(st)}</option>`).join("")}</select></div>
       <table class="jobs" data-testid="jobs-table"><thead><tr>
         <th>Job</th><th>Status</th><th>Progress</th><th>Elapsed</th><th>Remaining</th><th>Created</th><th></th>
       </tr></thead><tbody><tr><td colspan="7" class="muted">Loading…</td></tr></tbody></table>
@@ -90,9 +93,9 @@ export function renderJobs(root) {
         <td><progress max="100" value="${progressOf(j)}"></progress> ${Math.floor(progressOf(j))} %
           <br><small class="muted">${esc(j.stage || "")}</small></td>
         <td>${formatDuration(elapsedOf(j))}</td>
-        <td>${formatDuration(etaOf(j))}</td>
+        <td>${formatDuration(etaOf(j, server))}</td>
         <td><small>${createdOf(j) ? esc(new Date(createdOf(j)).toLocaleString()) : ""}</small></td>
-        <td class="row-actions">${actionButtons(j)}</td>
+        <td class="row-actions">${actionButtons(j, server)}</td>
       </tr>`).join("") : `<tr><td colspan="7" class="muted">No jobs yet. <a href="#/">Submit a sequence.</a></td></tr>`;
     wireActions(body, () => refresh());
     const pager = root.querySelector(".pager");
@@ -102,7 +105,7 @@ export function renderJobs(root) {
       <button type="button" class="next" ${offset + limit < total ? "" : "disabled"}>Older ›</button>` : "";
     pager.querySelector(".prev")?.addEventListener("click", () => { offset = Math.max(0, offset - limit); refresh(); });
     pager.querySelector(".next")?.addEventListener("click", () => { offset += limit; refresh(); });
-    const active = jobs.some((j) => !TERMINAL.has(j.status));
+    const active = jobs.some((j) => !server.isTerminal(j.status));
     timer = setTimeout(refresh, active ? 1500 : 5000);
   };
   root.querySelector(".filter").addEventListener("change", () => { offset = 0; refresh(); });

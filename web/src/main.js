@@ -1,21 +1,23 @@
 // Entry point: a hash router over the three pages, and the service's /info in the header.
 
 import { API, api } from "./api.js";
+import { contractsOf } from "./contracts.js";
+import { testHook } from "./hook.js";
 import { renderJob } from "./job.js";
 import { renderJobs } from "./jobs.js";
 import { renderSubmit } from "./submit.js";
 import { clearMessages, esc, showMessage } from "./ui.js";
 import { renderView } from "./view.js";
 
-window.tcsrApp = { messages: [], info: null, route: null };
 let cleanup = null;
 let infoPromise = null;
+let routes = 0; // pages routed to so far: a page whose route is no longer the last is not drawn
 
 /** /info, shown in the header; fresh=true asks again (the queue length changes). */
 function loadInfo(fresh = false) {
   if (fresh) infoPromise = null;
   infoPromise ??= api("info").then((info) => {
-    window.tcsrApp.info = info;
+    testHook.app.info = info;
     const bits = [info.version && `tcsr ${info.version}`, info.device && `device ${typeof info.device === "string" ? info.device : info.device.name || info.device.type || ""}`,
       Number.isFinite(info.queue_length) && `${info.queue_length} queued`];
     document.getElementById("server-info").innerHTML = esc(bits.filter(Boolean).join(" · "));
@@ -29,22 +31,24 @@ function loadInfo(fresh = false) {
 }
 
 async function route() {
+  const mine = ++routes;
   if (cleanup) { try { cleanup(); } catch { /* page already gone */ } cleanup = null; }
+  testHook.job = testHook.viewer = null;
   clearMessages(true); // errors belong to the page they were made on
   const root = document.getElementById("app");
   const hash = location.hash.replace(/^#/, "") || "/";
-  window.tcsrApp.route = hash;
-  loadInfo(true); // the header's queue length is refreshed on every page change
+  testHook.app.route = hash;
+  const info = loadInfo(true); // the header's queue length is refreshed on every page change
   document.querySelectorAll("header nav a").forEach((a) => a.classList.toggle("active", a.getAttribute("href") === `#${hash}`));
+  if (hash === "/view") { cleanup = renderView(root); return; } // local files: no service needed
+  // The other pages read the service's statuses, formats and asset names from /info.
+  root.innerHTML = "";
+  const server = contractsOf(await info);
+  if (mine !== routes) return; // the user went elsewhere meanwhile
   const m = /^\/jobs\/([^/]+)$/.exec(hash);
-  if (m) cleanup = renderJob(root, decodeURIComponent(m[1]));
-  else if (hash === "/jobs") cleanup = renderJobs(root);
-  else if (hash === "/view") cleanup = renderView(root);
-  else {
-    root.innerHTML = "";
-    const info = await loadInfo();
-    await renderSubmit(root, info);
-  }
+  if (m) cleanup = renderJob(root, decodeURIComponent(m[1]), server);
+  else if (hash === "/jobs") cleanup = renderJobs(root, server);
+  else await renderSubmit(root, server);
 }
 
 document.getElementById("token-button").addEventListener("click", () => {

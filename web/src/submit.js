@@ -6,7 +6,6 @@ import { API, api, upload, ApiError } from "./api.js";
 import { esc, formatBytes, showMessage, clearMessages } from "./ui.js";
 
 const MAIN = ["method", "preset", "iterations", "seed", "delta", "alpha_mc", "alpha_rigid", "n_patches"];
-const SEQUENCE_EXT = /\.(zip|npz|npy|ply|obj|xyz|txt|pcd|las|laz|off|stl)$/i;
 const HIDDEN_FILE = /(^|\/)(\.|__MACOSX\/)|(^|\/)(Thumbs\.db|desktop\.ini)$/i;
 
 /** Read all files of a dropped folder (DataTransfer entries), recursively, with their paths. */
@@ -85,7 +84,12 @@ function fieldInput(name, spec, value) {
     ${help ? `<small class="muted">${esc(help)}</small>` : ""}</label>`;
 }
 
-export async function renderSubmit(root, info) {
+/** "PLY, OBJ" from [".ply", ".obj"]. */
+const formatList = (exts) => exts.map((e) => e.replace(/^\./, "").toUpperCase()).join(", ");
+
+/** The submit page; server: contractsOf(/info) (its formats; info: methods, presets). */
+export async function renderSubmit(root, server) {
+  const info = server.info;
   // Load what the form needs first, so that the form appears only once it works.
   root.innerHTML = `<p class="muted">Loading the parameters…</p>`;
   const route = location.hash;
@@ -94,8 +98,9 @@ export async function renderSubmit(root, info) {
   root.innerHTML = `
     <section class="card">
       <h1>Reconstruct a point-cloud sequence</h1>
-      <p class="muted">Drop a folder of per-frame files (PLY, OBJ, XYZ, NPY, PCD, LAS), a zip of them,
-        a single NPZ/NPY, or several frame files. Frames are ordered by their names (frame2 before frame10).</p>
+      <p class="muted">Drop a folder of per-frame files${server.frameFormats.length ? ` (${esc(formatList(server.frameFormats))})` : ""},
+        a zip of them, a whole sequence in one file${server.sequenceFormats.length ? ` (${esc(formatList(server.sequenceFormats))})` : ""},
+        or several frame files. Frames are ordered by their names (frame2 before frame10).</p>
       <div class="dropzone" data-testid="dropzone" tabindex="0">
         <p><strong>Drop files or a folder here</strong></p>
         <p>or <label class="linklike">choose files<input type="file" class="pick-files" multiple hidden></label>
@@ -147,7 +152,7 @@ export async function renderSubmit(root, info) {
   const setChosen = (items, sampleName = null) => {
     sample = sampleName;
     chosen = naturalSort(items.filter((it) => !HIDDEN_FILE.test(it.path)));
-    const skipped = chosen.filter((it) => !SEQUENCE_EXT.test(it.path));
+    const skipped = chosen.filter((it) => !server.accepts(it.path));
     const total = chosen.reduce((a, it) => a + it.file.size, 0);
     let text;
     if (sample) text = `Sample “${sample}” selected.`;

@@ -1,5 +1,7 @@
 // Small DOM helpers shared by the pages: messages, formatting, escaping.
 
+import { testHook } from "./hook.js";
+
 /** Escape text for innerHTML. */
 export function esc(s) {
   return String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
@@ -16,7 +18,7 @@ export function showMessage(text, kind = "error", { timeout = kind === "error" ?
   el.querySelector("button").addEventListener("click", () => el.remove());
   box.appendChild(el);
   if (timeout) setTimeout(() => el.remove(), timeout);
-  window.tcsrApp.messages.push({ kind, text });
+  testHook.app.messages.push({ kind, text });
   return el;
 }
 
@@ -41,8 +43,6 @@ export function formatBytes(n) {
   while (n >= 1024 && i < u.length - 1) { n /= 1024; i++; }
   return `${n.toFixed(i ? 1 : 0)} ${u[i]}`;
 }
-
-export const TERMINAL = new Set(["succeeded", "failed", "canceled", "cancelled"]);
 
 /** A job's progress as 0..100 (the API reports 0..100; tolerate 0..1 fractions too). */
 export function progressOf(job) {

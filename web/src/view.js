@@ -1,10 +1,12 @@
-// "Open a GLB": the viewer on local files (animation.glb, optionally input.npz), no server.
+// "Open a GLB": the viewer on local files (animation.glb or one frame's GLB,
+// optionally input.npz). It works without the service, so it keeps its own accept list.
 
-import { pointCloudsOf } from "./job.js";
 import { parseNpz } from "./npz.js";
-import { createViewerPanel } from "./viewer.js";
+import { pointCloudsOf } from "./results.js";
 import { showMessage } from "./ui.js";
+import { createViewerPanel } from "./viewer-panel.js";
 
+/** The "Open a GLB" page. Returns the page's cleanup. */
 export function renderView(root) {
   root.innerHTML = `
     <section class="card">
