@@ -46,7 +46,7 @@ SAMPLE_FRAMES = 4
 SAMPLE_POINTS = 400
 SAMPLE_ITERATIONS = 300
 # A small network with a high learning rate: the patches open up into visible sheets
-# within a few hundred iterations (seconds on one core). Typed into "All parameters".
+# within a few hundred iterations (seconds on one core). Typed into the form.
 TINY = {"model.n_patches": "4", "model.code_size": "32", "model.encoder_widths": "16, 32",
         "model.decoder_widths": "32, 32", "sampling.points_per_frame": "300",
         "sampling.atlas_points": "200",
@@ -173,10 +173,10 @@ def sample_job(server: str, browser) -> dict:
         pg.goto(f"{server}/")
         pg.wait_for_selector(f"[data-testid=sample-{SAMPLE}]", timeout=30_000)
         _shot(pg, "1-submit")
-        pg.fill("#param-iterations", str(SAMPLE_ITERATIONS))
+        pg.fill("#param-schedule-iterations", str(SAMPLE_ITERATIONS))
         pg.click("details > summary")
         for name, value in TINY.items():
-            pg.fill(f"#param-{name}", value)
+            pg.fill(f"#param-{name.replace('.', '-')}", value)
         pg.fill("[data-testid=sample-frames]", str(SAMPLE_FRAMES))
         pg.fill("[data-testid=sample-points]", str(SAMPLE_POINTS))
         pg.click(f"[data-testid=sample-{SAMPLE}]")
@@ -407,7 +407,7 @@ def test_api_errors_reach_the_page_as_messages(server: str, page, tmp_path: Path
     _shot(page, "8-error-bad-upload")
 
     # A bad parameter: the 422 names the parameter.
-    page.fill("#param-iterations", "-5")
+    page.fill("#param-schedule-iterations", "-5")
     page.click("[data-testid=submit]")
     page.wait_for_function("window.__tcsr.app.messages.length >= 2", timeout=30_000)
     text = page.locator("[data-testid=message-error]").last.inner_text()
@@ -495,10 +495,10 @@ def test_drop_frame_files_upload_and_cancel(server: str, page, tmp_path: Path) -
                       "text": "\n".join(" ".join(f"{v:.5f}" for v in p) for p in pts)})
     page.goto(f"{server}/")
     page.wait_for_selector("[data-testid=dropzone]")
-    page.fill("#param-iterations", "100000")
+    page.fill("#param-schedule-iterations", "100000")
     page.click("details > summary")
     for name, value in TINY.items():
-        page.fill(f"#param-{name}", value)
+        page.fill(f"#param-{name.replace('.', '-')}", value)
     page.evaluate("""(files) => {
       const dt = new DataTransfer();
       for (const f of files) dt.items.add(new File([f.text], f.name, {type: f.mimeType}));

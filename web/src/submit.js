@@ -5,7 +5,8 @@
 import { API, api, upload, ApiError } from "./api.js";
 import { esc, formatBytes, showMessage, clearMessages } from "./ui.js";
 
-const MAIN = ["method", "preset", "iterations", "seed", "delta", "alpha_mc", "alpha_rigid", "n_patches"];
+// The form's own fields first; then the solver's public parameters (the schema marks them).
+const FIRST = ["method", "preset"];
 const HIDDEN_FILE = /(^|\/)(\.|__MACOSX\/)|(^|\/)(Thumbs\.db|desktop\.ini)$/i;
 
 /** Read all files of a dropped folder (DataTransfer entries), recursively, with their paths. */
@@ -60,10 +61,13 @@ function isFileField(s) {
     || s.items?.contentMediaType || (s.anyOf || []).some(isFileField));
 }
 
+/** The input's id for a parameter path: "model.code_size" -> "param-model-code_size". */
+export const paramId = (name) => `param-${name.replace(/\./g, "-")}`;
+
 function fieldInput(name, spec, value) {
   const type = spec.type || "str";
   const choices = spec.choices || spec.enum;
-  const id = `param-${name}`;
+  const id = paramId(name);
   const help = spec.help || spec.description || "";
   let input;
   if (choices) {
@@ -111,7 +115,7 @@ export async function renderSubmit(root, server) {
       <form class="params">
         <h2>Parameters</h2>
         <div class="param-grid main-params"></div>
-        <details><summary>All parameters</summary><div class="param-grid more-params"></div></details>
+        <details><summary>Advanced parameters</summary><div class="more-params"></div></details>
         <div class="extra-files"></div>
         <label class="param"><span>Name (optional)</span><input name="name" type="text" data-testid="job-name" placeholder="my sequence"></label>
         <div class="actions">
@@ -135,13 +139,20 @@ export async function renderSubmit(root, server) {
     specs[name] = { type: plain.type || "string", default: s.default ?? undefined,
       help: s.description, choices: plain.enum, ...specs[name] };
   }
-  if (!specs.method) specs.method = { type: "str", default: "our", choices: ["our", "atlasnet", "dsr"] };
-  if (!specs.method.choices) specs.method.choices = info?.methods || ["our", "atlasnet", "dsr"];
-  if (specs.preset && !specs.preset.choices) specs.preset.choices = info?.presets || ["fast", "paper"];
-  const main = MAIN.filter((n) => specs[n]);
+  if (specs.method && !specs.method.choices) specs.method.choices = info?.methods;
+  if (specs.preset && !specs.preset.choices) specs.preset.choices = info?.presets;
+  const main = [...FIRST.filter((n) => specs[n]), ...Object.keys(specs).filter((n) => specs[n].public)];
   $(".main-params").innerHTML = main.map((n) => fieldInput(n, specs[n], specs[n].default)).join("");
-  $(".more-params").innerHTML = Object.keys(specs).filter((n) => !main.includes(n))
-    .map((n) => fieldInput(n, specs[n], specs[n].default)).join("");
+  // Advanced: every other parameter, one group per section of the configuration.
+  const sections = new Map();
+  for (const n of Object.keys(specs).filter((n) => !main.includes(n))) {
+    const section = specs[n].section || "run";
+    if (!sections.has(section)) sections.set(section, []);
+    sections.get(section).push(n);
+  }
+  $(".more-params").innerHTML = [...sections].map(([section, names]) =>
+    `<fieldset class="param-section" data-section="${esc(section)}"><legend>${esc(section)}</legend>
+      ${names.map((n) => fieldInput(n, specs[n], specs[n].default)).join("")}</fieldset>`).join("");
   const fileFields = Object.entries(fields.properties).filter(([, s]) => isFileField(s));
   const seqField = pickSequenceField(fileFields.map(([n]) => n));
   $(".extra-files").innerHTML = fileFields.filter(([n]) => n !== seqField).map(([n, s]) =>
