@@ -40,6 +40,8 @@ RUNS: dict[str, list[str]] = {
     "our": ["--method", "our", *ATLAS],
     "our-recovery": ["--method", "our", *ATLAS, "--set", "quality.recovery_attempts=1",
                      "--set", "quality.strain_check=0", "--set", "quality.strain_poor=0"],
+    "our-paper": ["--method", "our", "--preset", "paper", *ATLAS, "--set", "losses.rigid_copies=3",
+                  "--set", "sampling.late_atlas_points=0", "--set", "sampling.metric_points=0"],
     "atlasnet": ["--method", "atlasnet", *ATLAS],
     "dsr": ["--method", "dsr", *ATLAS],
     "nricp": ["--method", "nricp", "--set", "nricp.source_points=100",

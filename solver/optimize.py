@@ -16,23 +16,14 @@ import torch
 
 from solver.config import SolverConfig
 from solver.files import atomic_write
-from solver.losses import (
-    chamfer,
-    dsr_distortion,
-    jump_hinge,
-    metric_consistency,
-    metric_tensor,
-    rigid_target_loss,
-)
+from solver.losses import chamfer, metric_tensor
 from solver.model import AtlasModel, initial_patches
 from solver.nearest import FrameNeighbours, cloud_motion
-from solver.rigid import random_rigid
 from solver.schedule import FrameSampler
+from solver.terms import StepBatch, build_terms
 
 # The dead-encoder check (`Trainer._check_encoder`): every this many steps, on up
 # to this many points of each frame, this many dead checks in a row.
-JUMP_FACTOR = 3.0  # the jump hinge's allowance: a move beyond this x the clouds' own motion
-RIGID_MAX_TRANSLATION = 0.2  # L_rigid's copies move by at most this (normalised units)
 DEAD_CHECK_EVERY = 100
 DEAD_CHECK_POINTS = 1000
 DEAD_CHECKS = 3
@@ -135,6 +126,7 @@ class Trainer:
         if config.losses.alpha_jump > 0:
             motion = cloud_motion(frames)
             self.motion_path = np.concatenate([[0.0], np.cumsum(motion)])
+        self.terms = build_terms(config, self.motion_path)  # besides Chamfer (solver.terms)
         self.sampler = FrameSampler(
             len(frames),
             delta=config.losses.delta,
@@ -193,8 +185,7 @@ class Trainer:
         per_patch = max(n_atlas // cfg.model.n_patches, 1)
         uv = torch.rand(cfg.model.n_patches, per_patch, 2, generator=self.generator).to(self.device)
 
-        use_rigid = cfg.losses.alpha_rigid > 0 and cfg.losses.rigid_copies > 1
-        need_metric = cfg.method == "dsr" or cfg.losses.alpha_mc > 0
+        need_metric = any(term.needs_metric for term in self.terms)
         ids = torch.as_tensor(frame_ids, device=self.device)
         # The Jacobian costs two more passes per point: metric_points carries it on
         # the first UV points of each patch only.
@@ -204,53 +195,19 @@ class Trainer:
             codes = self.model.codes(points, ids)
             surface, jac = self.model.decoder(uv, codes, jacobian=need_metric,
                                               jacobian_points=metric_per_patch)
-        flat = surface.reshape(batch, -1, 3)
+        atlas = surface.reshape(batch, -1, 3)
         dense = None
         if self.neighbours is not None:
-            dense = self.neighbours.nearest(flat, frame_ids)
-        cd_per_frame, nearest = chamfer(flat, points, dense)
-        loss_cd = cd_per_frame.mean()
-        total = loss_cd
-        losses = {"chamfer": loss_cd}
-        if self.motion_path is not None:
-            allowance = JUMP_FACTOR * np.abs(self.motion_path[pairs[:, 1]]
-                                                 - self.motion_path[pairs[:, 0]])
-            loss_jump = jump_hinge(flat[0::2], flat[1::2],
-                                   torch.as_tensor(allowance, dtype=flat.dtype,
-                                                   device=self.device))
-            total = total + cfg.losses.alpha_jump * loss_jump
-            losses["jump"] = loss_jump
-        if need_metric:
-            efg = metric_tensor(jac)  # (B, P, n, 3)
-            if cfg.losses.alpha_mc > 0:
-                loss_mc = metric_consistency(efg[0::2], efg[1::2])
-                total = total + cfg.losses.alpha_mc * loss_mc
-                losses["metric"] = loss_mc
-            if cfg.method == "dsr":
-                loss_dsr = dsr_distortion(efg)
-                total = total + cfg.losses.alpha_dsr * loss_dsr
-                losses["dsr"] = loss_dsr
-        if use_rigid:
-            copies = cfg.losses.rigid_copies - 1
-            rot, trans = random_rigid(
-                batch * copies, RIGID_MAX_TRANSLATION, self.generator, self.device
-            )
-            rot = rot.view(batch, copies, 3, 3)
-            trans = trans.view(batch, copies, 1, 3)
-            moved = torch.einsum("bnj,bokj->bonk", points, rot) + trans  # (B, O, N, 3)
-            with self.low_precision():
-                moved_codes = self.model.codes(moved.reshape(batch * copies, -1, 3),
-                                               ids.repeat_interleave(copies))
-                moved_surface, _ = self.model.decoder(uv, moved_codes)
-            moved_surface = moved_surface.reshape(batch, copies, -1, 3)
-            if dense is not None:
-                anchor = dense
-            else:
-                anchor = torch.gather(points, 1, nearest.unsqueeze(-1).expand(-1, -1, 3))
-            target = torch.einsum("bmj,bokj->bomk", anchor.detach(), rot) + trans
-            loss_rigid = rigid_target_loss(moved_surface, target)
-            total = total + cfg.losses.alpha_rigid * loss_rigid
-            losses["rigid"] = loss_rigid
+            dense = self.neighbours.nearest(atlas, frame_ids)
+        cd_per_frame, nearest = chamfer(atlas, points, dense)
+        total = cd_per_frame.mean()
+        losses = {"chamfer": total}
+        step = StepBatch(pairs, ids, points, uv, atlas,
+                         metric_tensor(jac) if need_metric else None, nearest, dense)
+        for term in self.terms:
+            value = term(step, self)
+            total = total + term.weight * value
+            losses[term.name] = value
 
         for group in self.optimiser.param_groups:
             group["lr"] = self.learning_rate(self.state.iteration)
