@@ -1,4 +1,4 @@
-"""Accuracy and speed of the solver on the real sequences (EVALUATION.md).
+"""Accuracy and speed of the solver on the real sequences (docs/evaluation.md).
 
 For each (sequence, variant, method) row: sample 10,000 area-uniform points
 per frame from the normalised ground truth, reconstruct, score, and print sL2,

@@ -2,7 +2,7 @@
 
 For each sequence of ../shared/data and each variant (plain, rotated, noisy:
 the point clouds of bench/accuracy.py's `prepare`), one row per method, ours
-first: sL2, rank, AUC (EVALUATION.md), CD where the method has a surface, and
+first: sL2, rank, AUC (docs/evaluation.md), CD where the method has a surface, and
 wall time. Every method sees the same 10,000-point clouds (normalised ground
 truth) and is scored by solver.evaluation on the same pairs.
 

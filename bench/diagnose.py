@@ -1,6 +1,6 @@
 """Where the correspondence error of a kept reconstruction comes from.
 
-Scores the EVALUATION.md pairs split by frame gap |A - B|, the "self pairs"
+Scores the docs/evaluation.md pairs split by frame gap |A - B|, the "self pairs"
 A = B (what the fit and the 3,125-point resolution alone cost: no method can
 do better on the other pairs), the share of gross errors (above the largest
 AUC threshold, sqrt(0.02)), and the atlas patches those errors go through.

@@ -1,7 +1,7 @@
 """How well the quality report (solver.quality) finds the broken runs and frames.
 
 For each folder kept by bench/accuracy.py --keep: the protocol's AUC and
-share of gross matches (EVALUATION.md: errors above sqrt(0.02), 500 pairs),
+share of gross matches (docs/evaluation.md: errors above sqrt(0.02), 500 pairs),
 the report's verdict and worst frame, and per frame the report's seam
 strain against the ground truth's share of gross matches with the middle
 frame (a frame is broken above 1%).

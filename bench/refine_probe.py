@@ -3,7 +3,7 @@
 Reads a folder kept by `bench/accuracy.py --keep` (its surface.npz, input.npz,
 reconstruction.npz and report.json), runs `solver.refine.refine_surface` on
 the unrefined grid (surface_unrefined.npz where the run refined, else
-surface.npz) and prints the EVALUATION.md scores of the atlas's own sample,
+surface.npz) and prints the docs/evaluation.md scores of the atlas's own sample,
 the unrefined grid and the refined grid at the same (patch, u, v).
 
     python bench/accuracy.py walking_cat --keep /tmp/rec

@@ -1,7 +1,7 @@
 """How often the solver breaks, whether the quality report says so, and what recovery mends.
 
 For N seeds of one sequence and variant: each seed's run scored with the
-protocol of EVALUATION.md (sL2, AUC, gross matches: errors above sqrt(0.02))
+protocol of docs/evaluation.md (sL2, AUC, gross matches: errors above sqrt(0.02))
 and judged by its quality report (solver.quality), then, where the report
 says poor, recovery: the pipeline's next attempts (solver.pipelines.atlas.attempt_seed,
 the same seeds `run_reconstruction` trains with recovery_attempts > 0), the

@@ -2,11 +2,11 @@
 
 A reconstruction whose frames stop agreeing usually breaks early: between two
 neighbouring frames of the initial window, or while the window widens (the
-crane's bad seeds, docs/SOLVER.md fifth and seventh rounds). This drives a
+crane's bad seeds, docs/limitations.md). This drives a
 `Trainer` exactly as `solver.run.run_reconstruction` does (same preparation,
 same seed, so the same trajectory) for the first `--steps` steps, and every
 `--every` steps scores each pair of neighbouring frames inside the window with
-the EVALUATION.md protocol (AUC of the pair's vertex matches), and with
+the docs/evaluation.md protocol (AUC of the pair's vertex matches), and with
 `--from-middle` each frame of the window against the middle one. Scoring does not
 touch the training's random streams.
 
@@ -32,7 +32,7 @@ from solver.evaluation import GROSS_ERROR, atlas_transfer, pck_auc
 
 
 class PairScorer:
-    """Scores frame pairs of one scoring sample with the EVALUATION.md protocol.
+    """Scores frame pairs of one scoring sample with the docs/evaluation.md protocol.
 
     points: (T, M, 3) the scoring sample; gt: (T, V, 3), both normalised;
     gt_trees: k-d trees of gt where the caller keeps them across samples. The

@@ -134,7 +134,7 @@ def add_evaluate_command(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "evaluate",
         help="score a reconstruction against a ground-truth mesh sequence",
-        description="Print sL2, rank, AUC and CD (EVALUATION.md, the units of the paper's "
+        description="Print sL2, rank, AUC and CD (docs/evaluation.md, the units of the paper's "
         "tables). GT.npz holds `vertices` (T, V, 3) and `faces`; both are normalised by the "
         "ground truth's first frame.",
     )

@@ -21,15 +21,15 @@ import time
 from collections import deque
 
 # A step with the encoder over one without it (87 / 61 ms above; 1.3-1.4 on
-# the machines measured in docs/SOLVER.md).
+# the machines of docs/results.md).
 ENCODER_STEP_COST = 1.4
 # The step at which the dead encoder is expected to be skipped (its head dies
 # at about step 1,000, and three checks 100 steps apart confirm it).
 EXPECTED_ENCODER_SKIP = 1300
 # A late step over an early one, per unit of (late_atlas_points / atlas_points
 # - 1): measured 0.79 in float32 on the AVX2 EPYC above, 0.41 in float32 and
-# 0.30 in bfloat16 on a 2-core Xeon with AVX-512 (docs/SOLVER.md, twenty-fourth
-# round's step costs). The prior takes the middle of each; the clock measures
+# 0.30 in bfloat16 on a 2-core Xeon with AVX-512. The prior takes the middle of
+# each; the clock measures
 # the late steps once they come.
 LATE_STEP_COST = {"float32": 0.6, "bfloat16": 0.3}
 WINDOW_S = 30.0  # the recent steps whose cost is measured, in seconds

@@ -1,4 +1,4 @@
-"""The evaluation protocol of EVALUATION.md (numpy and scipy only).
+"""The evaluation protocol of docs/evaluation.md (numpy and scipy only).
 
 Scores predicted points sampled at the same atlas points in every frame
 against a ground-truth mesh sequence with one vertex order, in the units of
@@ -18,7 +18,7 @@ GROSS_ERROR = float(np.sqrt(PCK_THRESHOLDS[-1]))  # errors above this count 0 at
 
 @dataclass
 class Scores:
-    """Metrics in the units of the paper's tables (see EVALUATION.md)."""
+    """Metrics in the units of the paper's tables (see docs/evaluation.md)."""
 
     sL2: float  # mean Euclidean error x 1e3
     rank: float  # share of closer vertices x 100
@@ -42,7 +42,7 @@ def normalisation(first_frame: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def normalise_vertices(vertices: np.ndarray) -> np.ndarray:
-    """(T, V, 3) ground-truth vertices normalised as in EVALUATION.md, float32."""
+    """(T, V, 3) ground-truth vertices normalised as in docs/evaluation.md, float32."""
     centre, scale = normalisation(vertices[0])
     return ((np.asarray(vertices, dtype=np.float64) - centre) / scale).astype(np.float32)
 

@@ -27,8 +27,8 @@ def chamfer(
     The nearest points are searched without autograd and the distances taken
     again from the gathered points: the same loss and gradient (to both clouds)
     as a minimum through the B x M x N matrix, whose backward then costs
-    nothing (steps 10-15% cheaper, docs/SOLVER.md nineteenth round). Each
-    search runs along the matrix's contiguous rows (twentieth round).
+    nothing (steps 10-15% cheaper). Each search runs along the matrix's
+    contiguous rows.
     """
     if predicted.ndim != 3 or target.ndim != 3 or predicted.shape[0] != target.shape[0]:
         raise ValueError(f"need (B, M, 3) and (B, N, 3), got {predicted.shape}, {target.shape}")
@@ -54,8 +54,8 @@ def _nearest_index(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Ten
     Only the order of the distances is used: the argmin over c of
     |x_c|^2 - 2 x_c.q (|q|^2 is the same for every c), one fused product laid
     out (B, Q, C) so that the search runs along contiguous rows (a search down
-    the columns of a (B, C, Q) matrix cost 3-4 times as much, docs/SOLVER.md
-    twentieth round). Brute force: a few hundred to a thousand points a side.
+    the columns of a (B, C, Q) matrix cost 3-4 times as much). Brute force: a
+    few hundred to a thousand points a side.
     """
     return torch.baddbmm(candidates.pow(2).sum(-1).unsqueeze(1), queries,
                          candidates.transpose(1, 2), alpha=-2.0).argmin(dim=2)

@@ -10,8 +10,7 @@ step; the input->atlas term still uses the drawn sample.
 
 pykdtree on the CPU: the same nearest points as scipy's cKDTree in about half
 its time on a step's few hundred query points a frame (float32 trees). A step
-of the fast preset is 0.8-0.9 as costly, a walking_cat run 0.81 as long
-(docs/SOLVER.md, twenty-fourth round).
+of the fast preset is 0.8-0.9 as costly, a walking_cat run 0.81 as long.
 On other devices a chunked brute-force search in torch (a k-d tree would need
 a device round trip per step).
 """

@@ -223,10 +223,9 @@ class Trainer:
         evenly strided) DEAD_CHECKS checks in a row. The codes stay what they
         were, the encoder's last bias still trains, and nothing before it gets a
         gradient while the head is dead; the step no longer pays for the
-        per-point MLP (docs/SOLVER.md, sixteenth round). The check samples the
-        clouds, so a step's own draw can still wake the head where the encoder
-        is computed (the cat's seed 0: 5 steps, 2,064-2,077): that is the
-        skip's small difference in the numbers (eighteenth round)."""
+        per-point MLP. The check samples the clouds, so a step's own draw can
+        still wake the head for a few steps where the encoder is computed: that
+        is the skip's small difference in the numbers."""
         clouds = [f[:: max(1, len(f) // DEAD_CHECK_POINTS)] for f in self.frames]
         with self.low_precision():
             dead = self.model.encoder.is_dead(clouds)

@@ -107,7 +107,7 @@ def write_glbs(outdir: Path) -> None:
 
 def score(outdir: Path, gt_vertices: np.ndarray, *, n_pairs: int = 500,
           seed: int = 0) -> dict[str, float]:
-    """The EVALUATION.md metrics (docs/evaluation.md) of outdir/reconstruction.npz
+    """The docs/evaluation.md metrics (docs/evaluation.md) of outdir/reconstruction.npz
     against ground-truth vertices (T, V, 3), both normalised by the ground
     truth's first frame. Without a surface (tracked points: nricp, cc) CD is
     left out: it is not defined there. Raises ValueError on a frame-count mismatch."""

@@ -19,7 +19,7 @@ watches the seams:
   run's verdict is its worst frame's.
 
 Lengths are in the evaluation protocol's units (the first cloud's largest
-bounding-box side is 1; EVALUATION.md's gross match is 0.141 away), so the
+bounding-box side is 1; docs/evaluation.md's gross match is 0.141 away), so the
 thresholds carry over between sequences. Coverage (input points far from
 the surface) and collapsed patches are reported alongside. numpy and scipy
 only, so the service can read what it writes. docs/quality.md has the

@@ -13,7 +13,7 @@ from solver.losses import determinant, metric_tensor
 from solver.model import AtlasModel
 from solver.uv import dense_uv, grid_uv, regular_uv_points, scoring_uv
 
-COLLAPSE_RATIO = 1e-3  # EVALUATION.md: a patch below this share of the mean det g is collapsed
+COLLAPSE_RATIO = 1e-3  # docs/evaluation.md: a patch below this share of the mean det g is collapsed
 
 
 class Reconstruction:
@@ -101,7 +101,7 @@ class Reconstruction:
         return np.concatenate(points), (np.concatenate(dets) if jacobian else None)
 
     def patch_ok(self, n_uv: int = 400) -> np.ndarray:
-        """(P,) bool: False for patches collapsed in any frame (EVALUATION.md:
+        """(P,) bool: False for patches collapsed in any frame (docs/evaluation.md:
         mean det g below COLLAPSE_RATIO times the mean over all patches)."""
         uv = regular_uv_points(n_uv, np.random.default_rng(self.config.seed), rounds=50)
         uv = np.broadcast_to(uv, (self.model.n_patches, n_uv, 2))
@@ -112,7 +112,7 @@ class Reconstruction:
 
     def scoring_uv(self, patch_ok: np.ndarray, total: int | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
-        """The EVALUATION.md sample's uv (M, 2) float32 and patch (M,) int16
+        """The docs/evaluation.md sample's uv (M, 2) float32 and patch (M,) int16
         (solver.uv.scoring_uv with this run's eval_points and seed)."""
         return scoring_uv(self.model.n_patches, patch_ok, total or self.config.outputs.eval_points,
                           seed=self.config.seed)
@@ -120,7 +120,7 @@ class Reconstruction:
     def scoring_sample(
         self, patch_ok: np.ndarray, total: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The EVALUATION.md sample: points (T, M, 3) user coordinates, uv (M, 2),
+        """The docs/evaluation.md sample: points (T, M, 3) user coordinates, uv (M, 2),
         patch (M,) int16; row m is the same atlas point in every frame."""
         total = total or self.config.outputs.eval_points
         uv, patch = self.scoring_uv(patch_ok, total)

@@ -1,6 +1,6 @@
 """UV points of the shared 2D domain: "as regular as possible" samples.
 
-numpy only. The scoring sample of EVALUATION.md uses the same regular points
+numpy only. The scoring sample of docs/evaluation.md uses the same regular points
 for every patch and every frame.
 """
 
@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 
 def regular_uv_points(m: int, rng: np.random.Generator, rounds: int = 250) -> np.ndarray:
-    """m points in [0, 1]^2 spread "as regularly as possible" (EVALUATION.md).
+    """m points in [0, 1]^2 spread "as regularly as possible" (docs/evaluation.md).
 
     Start from m uniform random points; for `rounds` rounds, every point tries a
     step of length `step` in a random direction (clipped to the square) and keeps

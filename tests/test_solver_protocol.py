@@ -206,7 +206,7 @@ def test_map_frame_follows_the_shared_uv(tmp_path) -> None:
 
 @pytest.mark.shared_data
 def test_protocol_on_the_real_walking_cat(shared_data) -> None:
-    """The protocol's two reference points of EVALUATION.md on the real data:
+    """The protocol's two reference points of docs/evaluation.md on the real data:
     a perfect atlas scores near the ceiling, independent samples near zero."""
     import trimesh
 

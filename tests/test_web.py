@@ -313,7 +313,7 @@ def test_viewer_draws_the_animated_mesh(server: str, sample_job: dict, page) -> 
     glb = httpx.get(hrefs[[h.endswith("animation.glb") for h in hrefs].index(True)], timeout=30)
     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
     # Metrics (the sample has ground truth), each with its meaning and unit
-    # (EVALUATION.md) as a short label and a tooltip.
+    # (docs/evaluation.md) as a short label and a tooltip.
     assert set(job["metrics"]) >= {"sL2", "rank", "AUC", "CD"}, job["metrics"]
     assert page.locator("[data-testid=metrics] tr").count() >= len(job["metrics"])
     explained = {"sL2": ("error × 10³", "normalised size"),

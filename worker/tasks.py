@@ -354,7 +354,7 @@ class JobRunner:
                 store.copy_in(self.job_id, f"assets/{name}", outdir / name)
 
     def metrics(self, outdir, *, surface: bool = True) -> dict[str, float]:
-        """The EVALUATION.md metrics against the uploaded ground truth.
+        """The docs/evaluation.md metrics against the uploaded ground truth.
 
         Without a surface (nricp, cc) the tracked points of reconstruction.npz are
         scored the same way, but CD is left out: it is not defined there.

@@ -163,7 +163,7 @@ class CorrespondenceMap(Base):
 
 
 class Metric(Base):
-    """One evaluation metric of a finished job (units of EVALUATION.md)."""
+    """One evaluation metric of a finished job (units of docs/evaluation.md)."""
 
     __tablename__ = "metrics"
 

@@ -16,7 +16,7 @@ Correspondence strategies (the paper compares them):
   (displacements interpolated from the nearest registered points), no snapping.
 
 Units: whatever the clouds are in; the default thresholds assume the
-normalisation of EVALUATION.md (largest bounding-box side of frame 0 is 1).
+normalisation of docs/evaluation.md (largest bounding-box side of frame 0 is 1).
 """
 
 from __future__ import annotations
