@@ -1,20 +1,13 @@
-"""The method registry: each method's defaults, whether it has a surface, and how it runs.
+"""The method registry: each method's defaults, whether it has a surface, and
+which pipeline runs it (solver.run holds the pipelines).
 
-Pure Python (the service validates jobs with it); a method's `run` imports its
-pipeline, and with it torch, only when it is called.
+Pure Python: the service validates jobs with it and never loads torch.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from solver.config import SolverConfig
+from typing import Any, Literal
 
 Choice = tuple[Any, str]  # a value and the reason for it in one line
 
@@ -45,45 +38,28 @@ class Method:
     """One reconstruction method.
 
     surface: its outputs include a surface (surface.npz, GLBs, (patch, u, v)
-    maps); the others track input points. pipeline: the function that runs it,
-    imported on first use, with the signature of `solver.run.run_reconstruction`.
+    maps); the others track input points. pipeline: which of solver.pipelines
+    runs it. defaults: path -> (value, reason), over the preset's.
     """
 
     name: str
     description: str
     surface: bool
-    pipeline: Callable[[], Callable[..., dict]]
+    pipeline: Literal["atlas", "tracking"]
     defaults: dict[str, Choice] = field(default_factory=dict)
-
-    def run(self, frames: list[np.ndarray], config: SolverConfig, outdir: Path,
-            **options: Any) -> dict:
-        """Run this method; returns its report (see solver.run)."""
-        return self.pipeline()(frames, config, outdir, **options)
-
-
-def _atlas() -> Callable[..., dict]:
-    from solver.pipelines.atlas import run_atlas
-
-    return run_atlas
-
-
-def _tracking() -> Callable[..., dict]:
-    from solver.pipelines.tracking import run_tracking
-
-    return run_tracking
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("our", "Chamfer + metric consistency + L_rigid, progressive sampling "
-           "(Bednarik et al., TPAMI / ICCV 2021)", True, _atlas),
+           "(Bednarik et al., TPAMI / ICCV 2021)", True, "atlas"),
     Method("atlasnet", "Chamfer only (Groueix et al., CVPR 2018), the same machinery", True,
-           _atlas, _PLAIN_ATLAS),
+           "atlas", _PLAIN_ATLAS),
     Method("dsr", "Chamfer + the differential-surface-representation distortion terms "
-           "(Bednarik et al., CVPR 2020)", True, _atlas, _PLAIN_ATLAS),
+           "(Bednarik et al., CVPR 2020)", True, "atlas", _PLAIN_ATLAS),
     Method("nricp", "non-rigid ICP (Amberg et al., 2007) tracking the reference frame's points",
-           False, _tracking, _TRACKING),
+           False, "tracking", _TRACKING),
     Method("cc", "cycle-consistent deformation (Groueix et al., 2019) tracking the reference "
-           "frame's points", False, _tracking, {
+           "frame's points", False, "tracking", {
                **_TRACKING,
                "model.code_size": (256, "the deformation network's sizes"),
                "model.decoder_widths": ((256, 256, 128), "the deformation network's sizes"),

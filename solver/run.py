@@ -13,6 +13,10 @@ from solver.config import SolverConfig
 from solver.methods import method
 from solver.optimize import Cancelled
 from solver.outputs import Progress
+from solver.pipelines.atlas import run_atlas
+from solver.pipelines.tracking import run_tracking
+
+PIPELINES = {"atlas": run_atlas, "tracking": run_tracking}  # solver.methods names them
 
 __all__ = ["Cancelled", "Progress", "run_reconstruction"]
 
@@ -44,5 +48,6 @@ def run_reconstruction(
         SequenceError: bad input, before any optimisation.
         Cancelled: should_stop returned True.
     """
-    return method(config.method).run(frames, config, Path(outdir), progress=progress,
-                                     should_stop=should_stop, resume=resume, device=device)
+    pipeline = PIPELINES[method(config.method).pipeline]
+    return pipeline(frames, config, Path(outdir), progress=progress, should_stop=should_stop,
+                    resume=resume, device=device)
