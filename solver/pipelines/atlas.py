@@ -7,35 +7,30 @@ the checkpoint is numpy or JSON, readable without torch.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from solver.align import align_sequence
-from solver.align import apply as apply_rigid
-from solver.config import SolverConfig, effective_iterations, effective_window_end, total_steps
+from solver.config import SolverConfig, total_steps
 from solver.correspondence import (
     CorrespondenceMaps,
     project_to_grid,
     sample_frames,
     surface_points,
 )
-from solver.eta import StepClock
-from solver.files import atomic_write, remove
-from solver.optimize import Trainer, normalise_frames, resolve_device, resolve_precision
-from solver.outputs import Progress, run_facts, save_npz, subsample, write_report
-from solver.quality import QualityReport, assess, settings_from, vertex_strain
-from solver.reconstruction import Reconstruction
+from solver.files import atomic_write
+from solver.outputs import Progress, run_facts, save_npz, write_report
+from solver.pipelines.attempts import Attempts, attempt_seed
+from solver.pipelines.prepare import PreparedInput, prepare_training
+from solver.quality import assess, settings_from, vertex_strain
 from solver.refine import RefineSettings, refine_surface
 from solver.sequence import validate_frames
 from solver.uv import dense_uv
 
-__all__ = ["PreparedInput", "prepare_training", "run_atlas"]
+__all__ = ["PreparedInput", "attempt_seed", "prepare_training", "run_atlas"]
 
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
 REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refine)
@@ -57,190 +52,6 @@ def _dense_surface(grid: np.ndarray, patch_ok: np.ndarray, dense: int = 40) -> l
     base = dense_uv(dense)
     patches, uvs = np.repeat(kept, len(base)), np.tile(base, (kept.size, 1))
     return [surface_points(g, patches, uvs) for g in grid]
-
-
-def _seed_everything(seed: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
-
-
-@dataclass
-class PreparedInput:
-    """A sequence made ready for `Trainer`: what `run_reconstruction` trains on.
-
-    frames are the kept input (user coordinates, at most max_input_points a
-    frame); normalised the same frames centred and scaled (solver.optimize) and
-    rigidly pre-aligned (solver.align) when config.start.align_frames; rotations (T, 3, 3)
-    and translations (T, 3) that alignment, or None.
-    """
-
-    config: SolverConfig
-    device: torch.device
-    frames: list[np.ndarray]
-    normalised: list[np.ndarray]
-    centre: np.ndarray
-    scale: float
-    rotations: np.ndarray | None
-    translations: np.ndarray | None
-    notes: list[str]
-
-
-def prepare_training(
-    frames: list[np.ndarray], config: SolverConfig, device: str | None = None
-) -> PreparedInput:
-    """Seed, resolve the device, precision and step count, subsample, normalise
-    and pre-align validated frames (T arrays (N_k, 3)), exactly as
-    `run_reconstruction` does before it builds its `Trainer`."""
-    dev = resolve_device(device or config.device)
-    _seed_everything(config.seed)
-    notes: list[str] = []
-    precision = resolve_precision(config.schedule.precision, dev)
-    if precision != config.schedule.precision:
-        notes.append(f"precision {config.schedule.precision}: {precision} on this {dev.type}")
-        config = config.replace({"schedule.precision": precision})
-    steps = effective_iterations(config, len(frames))
-    if steps != config.schedule.iterations:
-        notes.append(f"{steps} iterations instead of {config.schedule.iterations}: at least "
-                     f"{config.schedule.iterations_per_frame} per frame for {len(frames)} frames")
-        config = config.replace({"schedule.iterations": steps})
-    window_end = effective_window_end(config, len(frames))
-    if window_end != config.progressive.end:
-        notes.append(f"the window covers all {len(frames)} frames at {window_end:.1%} of the "
-                     f"steps: one more frame every {config.progressive.frame_steps} steps")
-        config = config.replace({"progressive.end": window_end})
-    rng = np.random.default_rng(config.seed)
-    frames, subsampled = subsample(frames, config.input.max_points, rng)
-    notes += subsampled
-    normalised, centre, scale = normalise_frames(frames)
-    rotations = translations = None
-    if config.start.align_frames:
-        rotations, translations = align_sequence(normalised, seed=config.seed)
-        normalised = [apply_rigid(f, r, t).astype(np.float32)
-                      for f, r, t in zip(normalised, rotations, translations, strict=True)]
-        angle = np.degrees(np.arccos(np.clip((np.trace(rotations, axis1=1, axis2=2) - 1) / 2,
-                                             -1, 1))).max()
-        notes.append(f"frames rigidly pre-aligned to the middle frame (largest turn "
-                     f"{angle:.0f} degrees)")
-    return PreparedInput(config, dev, frames, normalised, centre, scale, rotations,
-                         translations, notes)
-
-
-def attempt_seed(seed: int, attempt: int) -> int:
-    """The seed of training attempt `attempt` (0-based) of a run with `seed`: the
-    run's own first, then seeds far from any a user would pick next."""
-    return seed + 1_000_003 * attempt
-
-
-@dataclass
-class _Attempt:
-    """One training attempt: its model and the quality report of its atlas."""
-
-    index: int
-    seed: int
-    trainer: Trainer
-    recon: Reconstruction
-    patch_ok: np.ndarray
-    quality: QualityReport
-
-    @property
-    def verdict(self) -> str:
-        return self.quality.verdict
-
-    @property
-    def score(self) -> float:
-        return self.quality.score
-
-
-class _Attempts:
-    """Training attempts of one run, the best kept by its quality report.
-
-    Attempt 0 trains with config.seed; attempt k > 0 (after a poor report,
-    up to config.quality.recovery_attempts) with `seed_of(k)`. outdir/attempts.json
-    lists the finished attempts and outdir/best_attempt.pt holds the best
-    one's model while another trains, so a resumed run goes on where it was.
-    """
-
-    def __init__(self, prepared: PreparedInput, outdir: Path, resume: bool,
-                 notes: list[str]) -> None:
-        self.prepared = prepared
-        self.checkpoint = outdir / "checkpoint.pt"
-        self.ledger = outdir / "attempts.json"
-        self.best_path = outdir / "best_attempt.pt"
-        self.current = 0
-        self.best: _Attempt | None = None
-        self.log: list[dict] = []
-        self.notes = notes  # the run's, appended to
-        self.resume = resume
-        self.clock: StepClock | None = None  # the current attempt's (set by train)
-        if resume and self.ledger.exists():
-            self.log = json.loads(self.ledger.read_text())
-            self.current = len(self.log)
-            best = min(self.log, key=lambda a: a["strain"])
-            trainer = self._trainer(best["attempt"] - 1)
-            trainer.load(self.best_path)
-            self.best = self._judge(best["attempt"] - 1, trainer)
-
-    def seed_of(self, k: int) -> int:
-        return attempt_seed(self.prepared.config.seed, k)
-
-    def _trainer(self, k: int) -> Trainer:
-        config = self.prepared.config.replace({"seed": self.seed_of(k)})
-        _seed_everything(config.seed)
-        return Trainer(self.prepared.normalised, config, self.prepared.device)
-
-    def _judge(self, k: int, trainer: Trainer) -> _Attempt:
-        p = self.prepared
-        recon = Reconstruction(trainer.model, p.normalised, p.centre, p.scale, trainer.config,
-                               p.device, p.rotations, p.translations)
-        patch_ok = recon.patch_ok()
-        points, _, patch = recon.scoring_sample(patch_ok)
-        quality, _, _ = assess(points, patch, p.frames, patch_ok=patch_ok,
-                               settings=settings_from(p.config))
-        return _Attempt(k, trainer.config.seed, trainer, recon, patch_ok, quality)
-
-    def train(self, on_log, should_stop) -> _Attempt:
-        """Train attempt `current` (resuming its checkpoint when there is one)
-        and judge it; the best so far is kept."""
-        k = self.current
-        trainer = self._trainer(k)
-        if self.resume and self.checkpoint.exists():
-            saved = torch.load(self.checkpoint, map_location="cpu", weights_only=False)
-            if saved["config"]["seed"] == trainer.config.seed:  # this attempt's own
-                trainer.load(self.checkpoint)
-                self.notes.append(f"resumed from iteration {trainer.state.iteration}")
-        self.clock = StepClock.for_config(trainer.config, start=trainer.state.iteration)
-        skipping = trainer.config.schedule.skip_dead_encoder
-
-        def timed(iteration: int, losses: dict[str, float], elapsed: float) -> None:
-            encoder_on = skipping and trainer.state.encoder_constant_from is None
-            self.clock.tick(iteration, encoder_on=encoder_on)
-            on_log(iteration, losses, elapsed)
-
-        trainer.run(on_log=timed, should_stop=should_stop, checkpoint_path=self.checkpoint)
-        trainer.save(self.checkpoint)
-        outcome = self._judge(k, trainer)
-        self.log.append({"attempt": k + 1, "seed": outcome.seed, "verdict": outcome.verdict,
-                         "strain": outcome.score,
-                         "optimisation_s": round(trainer.state.elapsed_s, 3)})
-        if self.best is None or outcome.score < self.best.score:
-            self.best = outcome
-        return outcome
-
-    def next(self) -> None:
-        """Keep the best attempt's model on disk and start the next attempt afresh."""
-        assert self.best is not None
-        self.best.trainer.save(self.best_path)
-        atomic_write(self.ledger, lambda tmp: tmp.write_text(json.dumps(self.log)))
-        remove(self.checkpoint)
-        self.current += 1
-
-    def finish(self) -> None:
-        """The checkpoint becomes the kept attempt's; the ledger goes."""
-        assert self.best is not None
-        if self.best.index != self.current:
-            self.best.trainer.save(self.checkpoint)
-        remove(self.ledger)
-        remove(self.best_path)
 
 
 def run_atlas(
@@ -280,7 +91,7 @@ def run_atlas(
 
     report_progress("preparing", 0, 0.0)
     save_npz(outdir / "input.npz", **{f"points_{k}": f for k, f in enumerate(frames)})
-    attempts = _Attempts(prepared, outdir, resume, notes)
+    attempts = Attempts(prepared, outdir, resume, notes)
     while True:
         k = attempts.current
         # Each attempt's training takes train_share of what the earlier ones left.
