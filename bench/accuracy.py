@@ -6,7 +6,7 @@ rank, AUC, CD, wall time and peak memory. Each row runs in its own process so
 its peak memory is its own.
 
     python bench/accuracy.py walking_cat --methods our atlasnet
-    python bench/accuracy.py walking_cat --variant rotated --set alpha_rigid=0
+    python bench/accuracy.py walking_cat --variant rotated --set losses.alpha_rigid=0
     python bench/accuracy.py ama_crane --frames 0:175
 """
 

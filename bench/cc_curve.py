@@ -1,7 +1,7 @@
 """CC's accuracy against its steps on a real sequence (solver.baselines.cc).
 
     .venv/bin/python bench/cc_curve.py walking_cat --steps 6000 --every 1000 \
-        [--set points_per_frame=500 cc_window=2 pairs_per_step=8] [--threads 1]
+        [--set sampling.points_per_frame=500 cc_window=2 pairs_per_step=8] [--threads 1]
 
 Trains CC on the sequence's 10,000-point clouds (bench/accuracy.py's `prepare`)
 and, every --every steps, prints one row: the last step's losses, the spread of

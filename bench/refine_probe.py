@@ -7,7 +7,7 @@ surface.npz) and prints the docs/evaluation.md scores of the atlas's own sample,
 the unrefined grid and the refined grid at the same (patch, u, v).
 
     python bench/accuracy.py walking_cat --keep /tmp/rec
-    python bench/refine_probe.py /tmp/rec walking_cat --set iterations=400
+    python bench/refine_probe.py /tmp/rec walking_cat --set schedule.iterations=400
 """
 
 from __future__ import annotations

@@ -80,7 +80,7 @@ def train(args: argparse.Namespace, seed: int, attempt: int) -> Path:
     cmd = [sys.executable, str(Path(__file__).with_name("accuracy.py")), args.sequence,
            "--variants", args.variant, "--preset", args.preset, "--seed", str(seed),
            "--solver-seed", str(attempt_seed(seed, attempt)), "--threads", str(args.threads),
-           "--keep", str(folder), "--set", "recovery_attempts=0"]
+           "--keep", str(folder), "--set", "quality.recovery_attempts=0"]
     result = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if result.returncode != 0:
         raise SystemExit(f"seed {seed} attempt {attempt} failed:\n{result.stderr[-2000:]}")

@@ -11,7 +11,7 @@ the docs/evaluation.md protocol (AUC of the pair's vertex matches), and with
 touch the training's random streams.
 
     python bench/window_probe.py ama_crane --steps 1500 --every 500 --threads 1
-    python bench/window_probe.py ama_crane --seed 1 --set alpha_jump=1
+    python bench/window_probe.py ama_crane --seed 1 --set losses.alpha_jump=1
     python bench/window_probe.py walking_cat --seed 1 --steps 3000 --every 250 --from-middle
 """
 

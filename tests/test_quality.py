@@ -165,13 +165,12 @@ def test_the_cli_prints_the_verdict(tmp_path) -> None:
 
     sample = make_sample("walker", n_frames=5, n_points=500, seed=1)
     source = write_sample(sample, tmp_path / "in")["npz"]
-    tiny = {**TINY, "model.encoder_widths": "16 32", "model.decoder_widths": "32 32"}
-    flags = [arg for name, value in tiny.items()
-             for arg in (f"--{name.replace('_', '-')}", *str(value).split())]
+    tiny = {**TINY, "model.encoder_widths": "16,32", "model.decoder_widths": "32,32",
+            "outputs.log_every": 5}
+    flags = [arg for name, value in tiny.items() for arg in ("--set", f"{name}={value}")]
     tcsr = str(Path(sys.executable).with_name("tcsr"))
     result = subprocess.run([tcsr, "reconstruct", str(source), "-o", str(tmp_path / "out"),
-                             "--threads", "1", "--iterations", "15", "--log-every", "5",
-                             *flags],
+                             "--threads", "1", "--iterations", "15", *flags],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "out/report.json").read_text())

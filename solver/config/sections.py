@@ -143,7 +143,7 @@ class RefineSection(Section):
     """The second stage (solver.refine): the grids as meshes with one shared metric."""
 
     steps: Int = knob(0, "steps of the refinement of the atlas's surface grids (atlas methods; "
-                      "0: off)", public=True, ge=0, le=100_000)
+                      "0: off)", ge=0, le=100_000)
     alpha_metric: Float = knob(1e-3, "weight of the shared rest metric (robust)", ge=0, le=1e3)
     alpha_smooth: Float = knob(1e-3, "weight of the smoothness of each frame's correction",
                                ge=0, le=1e3)
