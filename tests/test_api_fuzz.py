@@ -101,7 +101,7 @@ def test_no_request_gets_a_server_error_or_breaks_the_schema(server, credentials
     ('{"schedule.iterations": 1e400}', "schedule.iterations"),
     ('{"outputs.eval_points": 1000000000}', "outputs.eval_points"),
     ('{"model.decoder_widths": [4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096]}',
-     "decoder_widths"),
+     "model.decoder_widths"),
     ('{"model.decoder_widths": [8, 8, 8, 8, 8, 8, 8, 8, 8]}', "model.decoder_widths"),
     ('{"outputs.mesh_resolution": 256}', "outputs.mesh_resolution"),
     ('{"schedule.iterations": 100000, "outputs.log_every": 1}', "outputs.log_every"),
