@@ -25,7 +25,8 @@ from typing import Any
 import httpx
 import numpy as np
 
-TERMINAL = ("succeeded", "failed", "canceled")
+from service.status import TERMINAL
+
 RETRY_STATUS = (502, 503, 504)
 
 

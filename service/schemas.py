@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.db.models import JobStatus
+from service.status import JobStatus
 
 
 class ErrorBody(BaseModel):

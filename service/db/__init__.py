@@ -1,17 +1,16 @@
 """Database models and sessions shared by the service and the workers."""
 
 from service.db.models import (
-    TERMINAL,
     ApiToken,
     Base,
     CorrespondenceMap,
     Frame,
     Job,
-    JobStatus,
     LossRecord,
     Metric,
 )
 from service.db.session import Database
+from service.status import TERMINAL, JobStatus
 
 __all__ = [
     "TERMINAL",

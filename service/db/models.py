@@ -7,7 +7,6 @@ carries only the job id.
 
 from __future__ import annotations
 
-import enum
 from datetime import UTC, datetime
 
 from sqlalchemy import (
@@ -26,6 +25,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
+
+from service.status import JobStatus
 
 
 def utcnow() -> datetime:
@@ -48,19 +49,6 @@ class UTCDateTime(TypeDecorator):
 
     def process_result_value(self, value, dialect):
         return None if value is None else value.replace(tzinfo=UTC)
-
-
-class JobStatus(enum.StrEnum):
-    """Lifecycle states of a job."""
-
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    canceled = "canceled"
-
-
-TERMINAL = frozenset({JobStatus.succeeded, JobStatus.failed, JobStatus.canceled})
 
 
 class Base(DeclarativeBase):
@@ -96,12 +84,12 @@ class Job(Base):
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     # Runs that ended with their worker gone (killed, crashed): at settings.max_crashes
-    # the job fails instead of going back to the queue (service.jobs).
+    # the job fails instead of going back to the queue (service.lifecycle).
     crashes: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     worker: Mapped[str | None] = mapped_column(String(256), nullable=True)
     # The fencing token of the job's lease: every claim and every takeover (a stale
     # or lost worker's job sent again) adds one; a run writes only while the row
-    # still holds the token it claimed (worker.tasks).
+    # still holds the token it claimed (service.lifecycle.Lease).
     lease: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     device: Mapped[str | None] = mapped_column(String(64), nullable=True)
     # The result's quality report (solver.quality): verdict, reasons, weak frames.
@@ -110,7 +98,7 @@ class Job(Base):
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
-    # When the job was last sent to the broker (service.jobs.requeue_lost).
+    # When the job was last sent to the broker (service.lifecycle.requeue_lost).
     queued_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     updated_at: Mapped[datetime] = mapped_column(
         UTCDateTime(), default=utcnow, onupdate=utcnow)
