@@ -3,14 +3,18 @@
 `create_app(settings)` builds one service. Its lifespan migrates the database,
 requeues unfinished jobs when the broker is in-process (it lost them on
 restart), runs the reconciler (service.reconcile) and, for the embedded default,
-one Celery worker thread in the same process (service.embedded).
+one Celery worker thread in the same process, which whoever composes the
+service passes in (`tcsr serve`: worker.embedded.EmbeddedWorker), so that
+service/ never imports worker/.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Protocol
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
@@ -18,7 +22,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 import solver
-from service import jobs as ops
+from service import lifecycle
 from service.auth import AuthFirst
 from service.errors import RequestIds
 from service.limits import BodyLimit
@@ -40,23 +44,33 @@ def _validation_message(exc: RequestValidationError) -> str:
     return "; ".join(parts) or "invalid request"
 
 
+class InProcessWorker(Protocol):
+    """A worker the service runs in its own process (worker.embedded.EmbeddedWorker)."""
+
+    hostname: str  # its Celery node name (/info's workers)
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
 def create_app(settings: Settings, *, host: str | None = None,
-               embedded_worker: bool = False) -> FastAPI:
-    """A service for `settings`; `embedded_worker` runs one Celery worker thread in it."""
+               embedded_worker_factory: Callable[[Settings], InProcessWorker] | None = None
+               ) -> FastAPI:
+    """A service for `settings`; with `embedded_worker_factory` it runs the worker
+    that factory makes for `settings` (one Celery worker thread) while it serves."""
     state = ServiceState(settings, host=host)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         state.db.migrate()
         if state.queue.in_process:
-            ids = ops.requeue_unfinished(state.db, state.queue, settings.max_crashes)
+            ids = lifecycle.requeue_unfinished(state.db, state.queue, settings.max_crashes)
             if ids:
                 log.warning("requeued %d unfinished job(s) from the last run", len(ids))
         worker = None
-        if embedded_worker:
-            from service.embedded import EmbeddedWorker
-
-            worker = EmbeddedWorker(state.queue.app)
+        if embedded_worker_factory is not None:
+            worker = embedded_worker_factory(settings)
             worker.start()
             state.embedded_worker = worker
         reaper = Reconciler(state.db, state.queue, settings)

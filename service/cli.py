@@ -116,6 +116,11 @@ def serve(args: argparse.Namespace) -> int:
               "(TCSR_AUTH=off); use a loopback address or set tokens")
         return 2
     embedded = not args.no_worker
+    # the in-process worker comes from the composing layer (worker.cli), never imported here
+    worker_factory = getattr(args, "embedded_worker_factory", None) if embedded else None
+    if embedded and worker_factory is None:
+        print("tcsr serve: no in-process worker is available here; use --no-worker")
+        return 2
     if not embedded and settings.broker_url.startswith("memory"):
         print("tcsr serve: note: --no-worker with the in-process broker: jobs are accepted "
               "but nothing runs them (set TCSR_BROKER_URL to a Redis URL for `tcsr worker`)")
@@ -136,7 +141,7 @@ def serve(args: argparse.Namespace) -> int:
     if samples:
         print(f"tcsr serve: try a sample: tcsr submit {samples[0]} --server {base} --wait")
     sys.stdout.flush()
-    app = create_app(settings, embedded_worker=embedded)
+    app = create_app(settings, embedded_worker_factory=worker_factory)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0
 

@@ -1,14 +1,14 @@
-"""The Celery app shared by the API (which only sends) and the workers.
+"""The broker side of the service: a Celery app that sends, and the job queue.
 
 The API enqueues a job by task *name* (`send_task`), so service/ never imports
-worker/; workers load the task module by name through `include`. The message
-carries only the job id; the job row is the record of truth.
+worker/; the workers register that task on an app of their own built on the
+same configuration (worker.app.create_worker_app). The message carries only
+the job id; the job row is the record of truth.
 """
 
 from __future__ import annotations
 
 import re
-import threading
 
 from celery import Celery
 
@@ -16,13 +16,12 @@ from service.settings import Settings
 
 RUN_JOB = "tcsr.run_job"
 _UUID = re.compile(rb"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
-TASK_MODULE = "worker.tasks"
-_latest: list[Celery] = []
 
 
 def make_celery(settings: Settings) -> Celery:
-    """A Celery app for the broker in `settings` (memory:// = in-process)."""
-    app = Celery("tcsr", broker=settings.broker_url, include=[TASK_MODULE])
+    """A Celery app for the broker in `settings` (memory:// = in-process), with no
+    task of its own: it sends RUN_JOB by name."""
+    app = Celery("tcsr", broker=settings.broker_url)
     app.conf.update(
         task_default_queue=settings.queue,
         task_acks_late=True,  # a worker that dies mid-job leaves the message unacked
@@ -36,17 +35,7 @@ def make_celery(settings: Settings) -> Celery:
         worker_hijack_root_logger=False,
         worker_cancel_long_running_tasks_on_connection_loss=False,
     )
-    app.tcsr_settings = settings  # the workers' tasks read their settings here
-    app.tcsr_shutdown = threading.Event()  # set when an embedded worker stops
-    app.tcsr_on_stop = []  # callables an embedded worker calls once it has stopped
-    _latest[:] = [app]
     return app
-
-
-def latest_app() -> Celery | None:
-    """The Celery app made last in this process (a task's `self.app` can be Celery's
-    default app in a worker thread; the tasks find their settings through this)."""
-    return _latest[0] if _latest else None
 
 
 class JobQueue:

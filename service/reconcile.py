@@ -2,9 +2,9 @@
 tickets, and this loop mends where they disagree.
 
 Every `reaper_every_s` it queues again the running jobs whose worker stopped
-beating (service.jobs.requeue_stale: a crash counted, the job failed after
+beating (service.lifecycle.requeue_stale: a crash counted, the job failed after
 max_crashes) and sends again the queued jobs the broker lost
-(service.jobs.requeue_lost; not for the in-process broker, which `tcsr serve`
+(service.lifecycle.requeue_lost; not for the in-process broker, which `tcsr serve`
 refills at start). The API process runs one and so does every `tcsr worker`,
 so jobs are mended while either is up; two reconcilers at once take each stale
 job once (a conditional update on its lease) and a duplicate message is harmless.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 
-from service import jobs as ops
+from service import lifecycle
 from service.db import Database
 from service.queue import JobQueue
 from service.settings import Settings
@@ -25,11 +25,11 @@ log = logging.getLogger("tcsr.reconcile")
 
 def reconcile_once(db: Database, queue: JobQueue, settings: Settings) -> list[str]:
     """One pass; the ids of the jobs queued or sent again."""
-    ids = ops.requeue_stale(db, queue, settings.stale_after_s, settings.max_crashes)
+    ids = lifecycle.requeue_stale(db, queue, settings.stale_after_s, settings.max_crashes)
     for job_id in ids:
         log.warning("job %s: worker heartbeat stale, requeued", job_id)
     if not queue.in_process and settings.requeue_lost_after_s:
-        lost = ops.requeue_lost(db, queue, settings.requeue_lost_after_s)
+        lost = lifecycle.requeue_lost(db, queue, settings.requeue_lost_after_s)
         for job_id in lost:
             log.warning("job %s: queued but not in the broker, sent again", job_id)
         ids += lost

@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 from fastapi import Request
-from sqlalchemy import func, select
 from sqlalchemy.exc import SQLAlchemyError
 
+from service import queries
 from service.auth import Authenticator
-from service.db import CorrespondenceMap, Database, Job, JobStatus
+from service.db import CorrespondenceMap, Database
 from service.parsing import UploadParser
 from service.queue import JobQueue
 from service.settings import Settings
@@ -53,7 +53,7 @@ class ServiceState:
         self.store = ArtifactStore(settings.data_dir)
         self.queue = JobQueue(settings)
         self.auth = Authenticator(settings.auth_enabled(host), settings.token_map(), self.db)
-        self.embedded_worker: Any = None  # set by `tcsr serve` when it runs one
+        self.embedded_worker: Any = None  # set by create_app when it runs one
         self.parser = UploadParser(settings.parse_workers, settings.parse_memory_bytes)
         self._cache: OrderedDict[str, dict[str, Any]] = OrderedDict()
         self.job_bodies = BodyCache()  # GET /jobs/{id} by (id, frames, updated_at)
@@ -165,8 +165,7 @@ class ServiceState:
         canceled while queued). None when the database does not answer."""
         try:
             with self.db.session() as s:
-                return int(s.scalar(select(func.count()).select_from(Job)
-                                    .where(Job.status == JobStatus.queued)) or 0)
+                return queries.queued_count(s)
         except SQLAlchemyError:
             return None
 

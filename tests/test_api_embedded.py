@@ -404,7 +404,7 @@ def test_users_take_turns_in_the_queue(server, alice, tmp_path) -> None:
     """Alice queues three jobs, then Bob one, on the one embedded worker: Bob's job
     runs first or second (first when the worker was still busy with an earlier
     job when all four were queued, as Bob was never served), not fourth; Alice's
-    run in the order she queued them (service.jobs.fair_order)."""
+    run in the order she queued them (service.lifecycle.fair_order)."""
     points, _, _ = sample_upload(tmp_path, "sheet", n_frames=3, n_points=300)
     params = {**TINY, "iterations": 40, "refine_iterations": 0}
     with Client(server.url, TOKENS["bob"], retries=2) as bob:

@@ -1,4 +1,4 @@
-"""Claiming jobs (service.jobs.claim_next): one lease per job however many workers
+"""Claiming jobs (service.lifecycle.claim_next): one lease per job however many workers
 race for it, on SQLite (where SELECT ... FOR UPDATE does nothing) and on
 PostgreSQL; fencing tokens that a takeover moves on; owners taking turns."""
 
@@ -12,7 +12,7 @@ import pytest
 from test_api_hardening import database_env
 
 from service.db import Database, Job, JobStatus
-from service.jobs import claim_next, fair_order, hold_lease, requeue_stale
+from service.lifecycle import claim_next, fair_order, hold_lease, requeue_stale
 from service.queue import JobQueue
 from service.settings import Settings
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from test_service_support import TCSR, Server, base_env
 
-from service.jobs import new_job_id
 from service.settings import Settings, is_loopback
 from service.store import ArtifactStore
+from service.submission import new_job_id
 
 JID = str(uuid.uuid4())
 

@@ -245,7 +245,7 @@ def test_a_run_whose_lease_was_taken_over_never_writes_again(cluster) -> None:
     import time
 
     from service.db import Database
-    from service.jobs import claim_next, hold_lease
+    from service.lifecycle import claim_next, hold_lease
 
     cluster["stop_workers"]()
     w = cluster["start_worker"]("f1")

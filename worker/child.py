@@ -10,7 +10,7 @@ Celery worker receives, one at a time, exactly as `tcsr worker` would
 
 The parent's Celery thread sends a job id down a pipe and waits for the
 result. If the child dies (killed for memory, crashed), the job it ran counts
-a crash at once (service.jobs.requeue_crashed: queued again, or failed after
+a crash at once (service.lifecycle.requeue_crashed: queued again, or failed after
 TCSR_MAX_CRASHES) and the next job gets a fresh child; the API keeps serving.
 When the service stops, the child is asked to stop (SIGTERM: the job
 checkpoints and goes back to the queue) and dies with its parent in any case

@@ -9,10 +9,15 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import service.cli
 import solver
 import solver.cli
+
+if TYPE_CHECKING:
+    from service.settings import Settings
+    from worker.embedded import EmbeddedWorker
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,10 +35,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register the worker's own subcommands (`tcsr worker`)."""
+    """Register the worker's own subcommands (`tcsr worker`), and give `tcsr serve`
+    (service.cli, registered before) its in-process worker."""
     from worker.run import add_worker_command
 
     add_worker_command(subparsers)
+    subparsers.choices["serve"].set_defaults(embedded_worker_factory=embedded_worker)
+
+
+def embedded_worker(settings: Settings) -> EmbeddedWorker:
+    """The in-process worker of `tcsr serve` (Celery's worker is imported only then)."""
+    from worker.embedded import EmbeddedWorker
+
+    return EmbeddedWorker(settings)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

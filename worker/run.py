@@ -49,13 +49,14 @@ def run_worker(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)
     from service.db import Database
-    from service.queue import JobQueue
     from service.reconcile import Reconciler
-    from worker.app import app
+    from worker.app import create_worker_app
 
+    worker = create_worker_app(settings)
+    app = worker.app
     db = Database(settings.resolved_database_url())
     db.migrate()
-    reconciler = Reconciler(db, JobQueue(settings, app), settings)  # mends while the API is down
+    reconciler = Reconciler(db, worker.queue, settings)  # mends while the API is down
     reconciler.start()
     argv = ["worker", "--loglevel", args.loglevel, "-Q", app.conf.task_default_queue,
             "--without-gossip", "--without-mingle",

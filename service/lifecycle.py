@@ -1,166 +1,62 @@
-"""Job operations of the API: create, cancel, restart, delete, requeue.
+"""The lifecycle of a job: every change of a job row's state, in one module.
 
-The database row is the record of truth; the store holds the files; the queue
-carries only job ids. A job is created only after its input was validated, so
-a rejected upload leaves no row and no file. Creating one first claims its id
-with the row's insert (the database's primary key decides between two
-submissions of one client id), then writes its files and enqueues it: a request
-only ever removes a row and files it created itself.
+    queued --claim_next--> running --Lease.finish--> succeeded
+      ^                      |  |---Lease.fail----> failed
+      |                      |  '---Lease.cancel--> canceled  (or request_cancel while queued)
+      '---requeue_*, Lease.give_back (a dead or stopped worker; failed after max_crashes)
+    restart: a finished job back to queued.
+
+The row is the record of truth; the broker only carries job ids. A run holds
+a lease: claim_next adds one to jobs.lease and hands the run that number, its
+fencing token (a Lease). Every write of the run (progress, heartbeat, stage,
+the end, the renames of its files) happens in a transaction that first checks
+the token (hold_lease), so a run whose job was deleted or taken over writes
+nothing more (LostJob). Whoever takes a job away from a run (a reconciler, the
+run's own shutdown) moves the lease on. The API (routes, service.reconcile) and
+the workers (worker.tasks) change a job's state only through this module.
 """
 
 from __future__ import annotations
 
-import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
-import numpy as np
-from sqlalchemy import and_, case, func, or_, select, text, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import and_, case, delete, func, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.db import TERMINAL, Database, Frame, Job, JobStatus
+from service.db import TERMINAL, CorrespondenceMap, Database, Job, JobStatus, LossRecord, Metric
 from service.queue import JobQueue
 from service.store import ArtifactStore
-from solver.config import SolverConfig, total_steps
+
+ERROR_CHARS = 4000  # a failed job's error message is cut to this length
 
 
 class JobConflict(Exception):
     """The operation does not fit the job's state (HTTP 409)."""
 
 
-class JobIdTaken(Exception):
-    """Another submission created a job with this id first (a concurrent retry)."""
+class LostJob(Exception):
+    """The job was deleted or taken over by another worker while this one ran it."""
 
 
-class QuotaExceeded(Exception):
-    """The owner has as many unfinished jobs as the limit allows (HTTP 409)."""
+def _now() -> datetime:
+    return datetime.now(UTC)
 
 
-class RateLimited(Exception):
-    """The owner submitted as many jobs in the last minute as the limit allows (HTTP
-    429); retry_after_s: when the oldest of them leaves the window."""
-
-    def __init__(self, message: str, retry_after_s: float) -> None:
-        super().__init__(message)
-        self.retry_after_s = retry_after_s
+def _end(job: Job, status: JobStatus) -> None:
+    """The job ends in `status` (a terminal state); its stage says so too."""
+    job.status, job.stage, job.finished_at = status, status.value, _now()
 
 
-RATE_WINDOW_S = 60.0
+def _queue(job: Job, stage: str) -> None:
+    """The job waits in the queue again, from now."""
+    job.status, job.stage, job.queued_at = JobStatus.queued, stage, _now()
 
 
-ACTIVE = (JobStatus.queued, JobStatus.running)
-
-
-def _owner_counts_locked(s: Session, owner: str) -> tuple[int, int]:
-    """(unfinished, stored) jobs of the owner, counted under a per-owner lock so
-    that two submissions cannot both see room for one more: PostgreSQL takes a
-    transaction-scoped advisory lock on the owner; SQLite already holds the
-    database's write lock once the transaction has inserted its row."""
-    if s.get_bind().dialect.name == "postgresql":
-        s.execute(text("SELECT pg_advisory_xact_lock(hashtext(:owner))"), {"owner": owner})
-    active = s.scalar(select(func.count()).select_from(Job).where(
-        Job.owner == owner, Job.status.in_(ACTIVE)))
-    stored = s.scalar(select(func.count()).select_from(Job).where(Job.owner == owner))
-    return int(active or 0), int(stored or 0)
-
-
-def check_rate(s: Session, owner: str, max_per_minute: int, *, about_to_add: int = 0) -> None:
-    """RateLimited when the owner's jobs created in the last RATE_WINDOW_S seconds,
-    plus about_to_add not inserted yet, exceed max_per_minute. The rows decide, so
-    every API process counts alike (a job deleted since no longer counts)."""
-    since = datetime.now(UTC) - timedelta(seconds=RATE_WINDOW_S)
-    recent = list(s.scalars(select(Job.created_at).where(
-        Job.owner == owner, Job.created_at > since).order_by(Job.created_at.desc())
-        .limit(max_per_minute + 1)))
-    if len(recent) + about_to_add <= max_per_minute:
-        return
-    oldest = recent[-1]  # when it leaves the window, there is room for one more
-    oldest = oldest if oldest.tzinfo else oldest.replace(tzinfo=UTC)
-    wait = max(1.0, (oldest - since).total_seconds())
-    raise RateLimited(f"you submitted {max_per_minute} jobs in the last minute, the limit "
-                      f"is {max_per_minute}; retry in {wait:.0f} s", wait)
-
-
-def new_job_id(requested: str | None) -> str:
-    """A job id: the client's (a UUID, normalised) or a fresh uuid4; ValueError otherwise."""
-    if requested is None or requested == "":
-        return str(uuid.uuid4())
-    try:
-        return str(uuid.UUID(requested))
-    except (ValueError, AttributeError, TypeError) as exc:
-        raise ValueError(f"job_id must be a UUID, got {requested!r}") from exc
-
-
-def create_job(
-    db: Database, store: ArtifactStore, queue: JobQueue, *, job_id: str, owner: str,
-    frames: list[np.ndarray], config: dict, name: str, source: str,
-    ground_truth: dict[str, np.ndarray] | None = None, max_active: int | None = None,
-    max_stored: int | None = None, max_per_minute: int | None = None,
-) -> Job:
-    """Insert the job and its frames, store the input, enqueue it; returns the row.
-
-    frames: T float32 arrays (N_k, 3), already validated. ground_truth: optional
-    {"vertices": (T, V, 3), "faces": (F, 3)}. JobIdTaken when a row with job_id
-    exists (nothing of it is touched); QuotaExceeded when the owner would have
-    more than max_active unfinished or max_stored jobs in all, RateLimited when
-    it would have created more than max_per_minute in the last minute (all
-    checked atomically with the insert).
-    On any other failure nothing is left.
-    """
-    job = Job(
-        id=job_id, owner=owner, name=name, status=JobStatus.queued,
-        method=config["method"], preset=config["preset"], config=config, source=source,
-        n_frames=len(frames), n_points=int(sum(len(f) for f in frames)),
-        has_ground_truth=ground_truth is not None, progress=0.0, stage="queued",
-        total_iterations=total_steps(SolverConfig.from_dict(config), len(frames)),
-        losses={}, queued_at=datetime.now(UTC),
-    )
-    job.frames = [
-        Frame(index=k, n_points=len(f), bbox_min=[float(v) for v in f.min(axis=0)],
-              bbox_max=[float(v) for v in f.max(axis=0)])
-        for k, f in enumerate(frames)
-    ]
-    try:
-        with db.session() as s:
-            s.add(job)
-            s.flush()  # the insert first: SQLite's write lock, the id's claim
-            if max_active is not None or max_stored is not None or max_per_minute:
-                active, stored = _owner_counts_locked(s, owner)
-                if max_active is not None and active > max_active:
-                    raise QuotaExceeded(f"you have {max_active} unfinished jobs, the limit "
-                                        f"is {max_active}")
-                if max_stored is not None and stored > max_stored:
-                    raise QuotaExceeded(f"you keep {max_stored} jobs, the limit is "
-                                        f"{max_stored}; delete some first")
-            if max_per_minute is not None:
-                check_rate(s, owner, max_per_minute)
-    except IntegrityError as exc:
-        with db.session() as s:
-            if s.get(Job, job_id) is None:  # not a duplicate id: some other constraint
-                raise
-        raise JobIdTaken(job_id) from exc
-    try:
-        store.save_frames(job_id, frames)
-        if ground_truth is not None:
-            store.write_npz(job_id, "input/ground_truth.npz", **ground_truth)
-        queue.enqueue(job_id)
-    except BaseException:
-        with db.session() as s:
-            row = s.get(Job, job_id)
-            if row is not None:
-                s.delete(row)
-        store.delete_job(job_id)
-        raise
-    return job
-
-
-def get_owned(s: Session, job_id: str, owner: str) -> Job | None:
-    """The job if it exists and belongs to `owner` (others' jobs look absent)."""
-    job = s.get(Job, job_id)
-    if job is None or job.owner != owner:
-        return None
-    return job
-
+# --------------------------------------------------------------------------- the API's
 
 def request_cancel(db: Database, job_id: str) -> Job:
     """Flag a job for cancellation; a queued job is canceled at once."""
@@ -170,9 +66,7 @@ def request_cancel(db: Database, job_id: str) -> Job:
             raise JobConflict(f"job is already {job.status.value}; nothing to cancel")
         job.cancel_requested = True
         if job.status == JobStatus.queued:
-            job.status = JobStatus.canceled
-            job.stage = "canceled"
-            job.finished_at = datetime.now(UTC)
+            _end(job, JobStatus.canceled)
         return job
 
 
@@ -195,11 +89,9 @@ def restart(db: Database, store: ArtifactStore, queue: JobQueue, job_id: str) ->
             job.loss_records.clear()
             job.metrics.clear()
             job.maps.clear()
-        job.status = JobStatus.queued
-        job.stage = "queued"
+        _queue(job, JobStatus.queued.value)
         job.cancel_requested = False
         job.crashes = 0  # the user asked for another run: it gets every try again
-        job.queued_at = datetime.now(UTC)
         job.error = None
         job.finished_at = None
         job.worker = None
@@ -207,14 +99,16 @@ def restart(db: Database, store: ArtifactStore, queue: JobQueue, job_id: str) ->
     return job
 
 
-def delete(db: Database, store: ArtifactStore, job_id: str) -> None:
-    """Remove a job's rows and files; a running job is asked to stop first."""
+def delete_job(db: Database, store: ArtifactStore, job_id: str) -> None:
+    """Remove a job's rows and files; a running job sees its row gone and stops."""
     with db.session() as s:
         job = s.get(Job, job_id)
         if job is not None:
             s.delete(job)
     store.delete_job(job_id)
 
+
+# --------------------------------------------------------------------------- requeueing
 
 def _crashed(job: Job, max_crashes: int) -> bool:
     """Count a run of `job` that ended with its worker gone; True (and the job
@@ -224,14 +118,21 @@ def _crashed(job: Job, max_crashes: int) -> bool:
     job.worker = None
     job.lease = (job.lease or 0) + 1
     if job.crashes < max_crashes:
-        job.status, job.stage, job.queued_at = JobStatus.queued, "requeued", datetime.now(UTC)
+        _queue(job, "requeued")
         return False
-    job.status, job.stage, job.finished_at = JobStatus.failed, "failed", datetime.now(UTC)
+    _end(job, JobStatus.failed)
     job.eta_s = None
     job.error = (f"its worker stopped while running it {job.crashes} times (killed, for "
                  f"example for lack of memory, or crashed), so it is not run again; a "
                  f"smaller sequence or smaller parameters may fit")
     return True
+
+
+def _send(queue: JobQueue, ids: list[str]) -> list[str]:
+    """Enqueue each id (after the commit that queued it); returns ids."""
+    for job_id in ids:
+        queue.enqueue(job_id)
+    return ids
 
 
 def requeue_unfinished(db: Database, queue: JobQueue, max_crashes: int) -> list[str]:
@@ -245,12 +146,10 @@ def requeue_unfinished(db: Database, queue: JobQueue, max_crashes: int) -> list[
         for job in jobs:
             if job.status == JobStatus.running and _crashed(job, max_crashes):
                 continue
-            job.status, job.worker, job.stage = JobStatus.queued, None, "queued"
-            job.queued_at = datetime.now(UTC)
+            _queue(job, JobStatus.queued.value)
+            job.worker = None
             ids.append(job.id)
-    for job_id in ids:
-        queue.enqueue(job_id)
-    return ids
+    return _send(queue, ids)
 
 
 def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
@@ -260,7 +159,7 @@ def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
 
     The worker that picks one up resumes from the last checkpoint.
     """
-    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    cutoff = _now() - timedelta(seconds=stale_after_s)
     stale = (Job.status == JobStatus.running, Job.heartbeat_at < cutoff)
     with db.session() as s:
         seen = list(s.execute(select(Job.id, Job.lease).where(*stale)).all())
@@ -272,9 +171,7 @@ def requeue_stale(db: Database, queue: JobQueue, stale_after_s: float,
                               .execution_options(synchronize_session=False))
             if taken.rowcount == 1 and not _crashed(s.get(Job, job_id), max_crashes):
                 ids.append(job_id)
-    for job_id in ids:
-        queue.enqueue(job_id)
-    return ids
+    return _send(queue, ids)
 
 
 def requeue_crashed(db: Database, queue: JobQueue, worker_prefix: str,
@@ -287,9 +184,7 @@ def requeue_crashed(db: Database, queue: JobQueue, worker_prefix: str,
             Job.status == JobStatus.running,
             Job.worker.startswith(worker_prefix, autoescape=True)).with_for_update()))
         ids = [job.id for job in jobs if not _crashed(job, max_crashes)]
-    for job_id in ids:
-        queue.enqueue(job_id)
-    return ids
+    return _send(queue, ids)
 
 
 def requeue_lost(db: Database, queue: JobQueue, after_s: float) -> list[str]:
@@ -298,8 +193,8 @@ def requeue_lost(db: Database, queue: JobQueue, after_s: float) -> list[str]:
     Redis restart, or an enqueue that failed after the commit). Where the broker
     cannot tell what it holds, every such job is sent again: a duplicate
     message is harmless (a worker skips a job that runs or has ended, see
-    worker.tasks). Returns the ids sent."""
-    cutoff = datetime.now(UTC) - timedelta(seconds=after_s)
+    claim_next). Returns the ids sent."""
+    cutoff = _now() - timedelta(seconds=after_s)
     with db.session() as s:
         waiting = list(s.scalars(select(Job).where(
             Job.status == JobStatus.queued,
@@ -309,12 +204,12 @@ def requeue_lost(db: Database, queue: JobQueue, after_s: float) -> list[str]:
         held = queue.pending_ids()
         lost = [job for job in waiting if held is None or job.id not in held]
         for job in lost:
-            job.queued_at = datetime.now(UTC)
+            job.queued_at = _now()
         ids = [job.id for job in lost]
-    for job_id in ids:
-        queue.enqueue(job_id)
-    return ids
+    return _send(queue, ids)
 
+
+# --------------------------------------------------------------------------- claiming
 
 def fair_order(db: Database, hint: str, stale_after_s: float) -> list[str]:
     """The ids of the jobs a worker may claim now, the fairest first.
@@ -325,7 +220,7 @@ def fair_order(db: Database, hint: str, stale_after_s: float) -> list[str]:
     longest ago (never served first); one owner's jobs in the order they were
     queued. So one user's hundred queued jobs do not hold back another user's one.
     """
-    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    cutoff = _now() - timedelta(seconds=stale_after_s)
     with db.session() as s:
         rows = s.execute(select(Job.id, Job.owner, func.coalesce(Job.queued_at, Job.created_at))
                          .where(or_(and_(Job.status == JobStatus.queued,
@@ -360,9 +255,9 @@ def claim_next(db: Database, hint: str, worker: str, stale_after_s: float,
     PostgreSQL alike two workers cannot both claim one job, and the returned
     row's `lease` is the fencing token the run must hold for every later write.
     """
-    cutoff = datetime.now(UTC) - timedelta(seconds=stale_after_s)
+    cutoff = _now() - timedelta(seconds=stale_after_s)
     for job_id in fair_order(db, hint, stale_after_s)[:tries]:
-        stamp = datetime.now(UTC)
+        stamp = _now()
         with db.session() as s:
             taken = s.execute(update(Job).where(
                 Job.id == job_id, Job.cancel_requested.is_(False),
@@ -379,14 +274,154 @@ def claim_next(db: Database, hint: str, worker: str, stale_after_s: float,
     return None
 
 
+def cancel_abandoned(db: Database, job_id: str, stale_after_s: float) -> None:
+    """A job whose worker died after a cancel was asked: canceled, not run again."""
+    stale = _now() - timedelta(seconds=stale_after_s)
+    with db.session() as s:
+        job = s.get(Job, job_id, with_for_update=True)
+        if (job is not None and job.cancel_requested and job.status == JobStatus.running
+                and job.heartbeat_at is not None and job.heartbeat_at < stale):
+            _end(job, JobStatus.canceled)
+            job.lease += 1
+
+
 def hold_lease(s: Session, job_id: str, lease: int) -> Job | None:
     """In session s: the job, its heartbeat renewed, if its lease is still `lease`;
     None when the job was deleted or its lease moved on (taken over). The
     conditional UPDATE locks the row (PostgreSQL) or the database (SQLite) until s
     commits, so what s does next cannot race a takeover."""
     held = s.execute(update(Job).where(Job.id == job_id, Job.lease == lease)
-                     .values(heartbeat_at=datetime.now(UTC))
+                     .values(heartbeat_at=_now())
                      .execution_options(synchronize_session=False))
     if held.rowcount != 1:
         return None
     return s.get(Job, job_id, populate_existing=True)
+
+
+# --------------------------------------------------------------------------- a run's
+
+@dataclass(frozen=True)
+class Lease:
+    """A run's hold on job `job_id`: the fencing token `token` that claim_next gave
+    it. Every method writes only while the row still holds the token (else LostJob);
+    ran_s arguments are the seconds the run has taken so far (elapsed_s is at least
+    that at its end)."""
+
+    db: Database
+    job_id: str
+    token: int
+
+    @contextmanager
+    def held(self) -> Iterator[tuple[Session, Job]]:
+        """A transaction in which the job is still this run's (LostJob if not)."""
+        with self.db.session() as s:
+            job = hold_lease(s, self.job_id, self.token)
+            if job is None:
+                raise LostJob(self.job_id)
+            yield s, job
+
+    @contextmanager
+    def fenced(self) -> Iterator[None]:
+        """The write guard of the run's files (solver.files): the rename happens in
+        the transaction that checked the lease, or not at all (LostJob)."""
+        with self.held():
+            yield
+
+    def beat(self) -> None:
+        """The run's heartbeat."""
+        with self.held() as (_, job):
+            job.heartbeat_at = _now()
+
+    def set_stage(self, stage: str) -> None:
+        with self.held() as (_, job):
+            job.stage = stage
+            job.heartbeat_at = _now()
+
+    def progress(self, p: Any | None, history: list[dict[str, Any]]) -> None:
+        """Write the solver's latest progress report p (solver.api.Progress, or None)
+        and the loss history since the last write ({iteration, elapsed_s, losses})."""
+        with self.held() as (s, job):
+            if p is not None:
+                pct = 99.0 * min(max(float(p.fraction), 0.0), 1.0)
+                job.progress = max(job.progress, round(pct, 3))  # never goes down
+                job.stage = str(p.stage)
+                job.iteration = int(p.iteration)
+                job.total_iterations = int(p.total)
+                if p.losses:
+                    job.losses = {k: float(v) for k, v in p.losses.items()}
+                job.elapsed_s = float(p.elapsed_s)
+                job.eta_s = None if p.eta_s is None else float(p.eta_s)
+            job.heartbeat_at = _now()
+            if history:
+                # after a resume the solver repeats iterations past the checkpoint:
+                # replace those rows rather than duplicating them
+                first = min(h["iteration"] for h in history)
+                s.execute(delete(LossRecord).where(LossRecord.job_id == self.job_id,
+                                                   LossRecord.iteration >= first))
+                s.flush()
+                by_iter = {h["iteration"]: h for h in history}
+                s.add_all(LossRecord(job_id=self.job_id, **h) for h in by_iter.values())
+
+    def stop_asked(self) -> str | None:
+        """"lost" (deleted, or taken over), "canceled" (the user asked) or None; reads
+        the row only."""
+        with self.db.session() as s:
+            job = s.get(Job, self.job_id)
+            if job is None or job.lease != self.token:
+                return "lost"
+            return JobStatus.canceled.value if job.cancel_requested else None
+
+    def deleted(self) -> bool:
+        """True when the job's row is gone."""
+        with self.db.session() as s:
+            return s.get(Job, self.job_id) is None
+
+    def finish(self, *, maps: list[CorrespondenceMap], metrics: dict[str, float],
+               device: str | None, quality: dict | None, wall_s: float | None,
+               ran_s: float) -> None:
+        """Succeeded: the correspondence maps (rows of frame k), the metrics and the
+        final state, in one transaction."""
+        with self.held() as (s, job):
+            s.execute(delete(CorrespondenceMap).where(CorrespondenceMap.job_id == self.job_id))
+            s.execute(delete(Metric).where(Metric.job_id == self.job_id))
+            s.flush()
+            s.add_all(maps)
+            s.add_all(Metric(job_id=self.job_id, name=n, value=v) for n, v in metrics.items())
+            job.status, job.stage, job.progress = JobStatus.succeeded, "done", 100.0
+            job.finished_at = _now()
+            job.eta_s = 0.0
+            job.device = device
+            job.quality = quality
+            if wall_s is not None:
+                job.elapsed_s = max(job.elapsed_s, float(wall_s))
+            _record_elapsed(job, ran_s)
+
+    def fail(self, message: str, ran_s: float) -> None:
+        """Failed, with the reason (cut to ERROR_CHARS)."""
+        with self.held() as (_, job):
+            _end(job, JobStatus.failed)
+            job.error = message[:ERROR_CHARS]
+            job.eta_s = None
+            _record_elapsed(job, ran_s)
+
+    def cancel(self, ran_s: float) -> None:
+        """Canceled: the run stopped at the user's request."""
+        with self.held() as (_, job):
+            _end(job, JobStatus.canceled)
+            job.eta_s = None
+            _record_elapsed(job, ran_s)
+
+    def give_back(self, ran_s: float) -> None:
+        """Back in the queue (the worker shuts down): the lease moves on, so this run
+        writes nothing more, and the next worker resumes from the checkpoint."""
+        with self.held() as (_, job):
+            _queue(job, "interrupted")
+            job.worker = None
+            job.lease += 1
+            _record_elapsed(job, ran_s)
+
+
+def _record_elapsed(job: Job, ran_s: float) -> None:
+    """At the end of an attempt: elapsed_s is at least how long it ran (the solver's
+    last progress report can be far older, e.g. a cancel before its first log)."""
+    job.elapsed_s = max(float(job.elapsed_s or 0.0), ran_s)
