@@ -10,9 +10,11 @@ serve: setup
 
 test: setup
 	.venv/bin/ruff check .
+	.venv/bin/lint-imports
 	cd web && npm run --silent lint
 	.venv/bin/python -m pytest $(PYTEST_ARGS)
 
 lint: setup
 	.venv/bin/ruff check .
+	.venv/bin/lint-imports
 	cd web && npm run --silent lint

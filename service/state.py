@@ -19,6 +19,7 @@ from service.queue import JobQueue
 from service.settings import Settings
 from service.store import ArtifactStore
 from service.uploads import limits_from
+from solver.outputs import decode_map
 
 
 class BodyCache:
@@ -83,9 +84,8 @@ class ServiceState:
         with self.db.session() as s:
             rows = sorted(s.query(CorrespondenceMap).filter_by(job_id=job_id).all(),
                           key=lambda r: r.frame)
-            patches = [np.frombuffer(r.patch, dtype="<i2") for r in rows]
-            uvs = [np.frombuffer(r.uv, dtype="<u2").reshape(-1, 2).astype(np.float32) / 65535.0
-                   for r in rows]
+            decoded = [decode_map(r.patch, r.uv) for r in rows]
+        patches, uvs = [p for p, _ in decoded], [uv for _, uv in decoded]
         offsets = np.concatenate([[0], np.cumsum([len(p) for p in patches])]).astype(np.int64)
         from solver.correspondence import CorrespondenceMaps
 

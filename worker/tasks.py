@@ -32,8 +32,9 @@ from service.db import CorrespondenceMap, Database, Job, JobStatus
 from service.lifecycle import Lease, LostJob
 from service.settings import Settings
 from service.store import ArtifactStore
-from solver.contracts import COPIED_FILES, frame_glb_name
+from solver.contracts import COPIED_FILES
 from solver.files import guarded_writes
+from solver.outputs import encode_map, glb_assets, score
 
 log = logging.getLogger("tcsr.worker")
 
@@ -229,36 +230,20 @@ class JobRunner:
         solver's files, atomically."""
         store = self.ctx.store
         if surface:
-            from solver.gltf import animation_glb, frame_glb
-
-            with np.load(outdir / "surface.npz") as z:
-                grid, uv_axis, patch_ok = z["grid"], z["uv_axis"], z["patch_ok"]
-            for k in range(grid.shape[0]):
+            for name, data in glb_assets(outdir):
                 if self.ctx.shutdown.is_set():
                     raise LostJob(self.job_id)
-                store.write_bytes(self.job_id, f"assets/{frame_glb_name(k)}",
-                                  frame_glb(grid[k], uv_axis, patch_ok))
-            store.write_bytes(self.job_id, "assets/animation.glb",
-                              animation_glb(grid, uv_axis, patch_ok))
+                store.write_bytes(self.job_id, f"assets/{name}", data)
         for name in COPIED_FILES:
             if (outdir / name).is_file():
                 store.copy_in(self.job_id, f"assets/{name}", outdir / name)
 
     def metrics(self, outdir, *, surface: bool = True) -> dict[str, float]:
-        """The docs/evaluation.md metrics against the uploaded ground truth.
-
-        Without a surface (nricp, cc) the tracked points of reconstruction.npz are
-        scored the same way, but CD is left out: it is not defined there.
-        """
-        from solver.evaluation import evaluate_atlas, normalisation
-
+        """The docs/evaluation.md metrics against the uploaded ground truth
+        (solver.outputs.score; without a surface CD is left out)."""
         with np.load(self.ctx.store.path(self.job_id, "input/ground_truth.npz")) as z:
-            gt = z["vertices"].astype(np.float64)
-        with np.load(outdir / "reconstruction.npz") as z:
-            pred = z["points"].astype(np.float64)
-        centre, scale = normalisation(gt[0])
-        scores = evaluate_atlas((pred - centre) / scale, (gt - centre) / scale, surface=surface)
-        return {k: float(v) for k, v in scores.as_dict().items() if v is not None}
+            gt = z["vertices"]
+        return score(outdir, gt)
 
     def finish(self, report: dict, metrics: dict[str, float]) -> str:
         """Maps, metrics and the final state in one transaction (Lease.finish)."""
@@ -273,8 +258,7 @@ class JobRunner:
 
 def correspondence_rows(job_id: str, path: Path) -> list[CorrespondenceMap]:
     """The database rows of a run's correspondence maps (`path`: its
-    correspondences.npz): one per frame k, patch as little-endian int16 (N_k,), uv
-    quantised to little-endian uint16 (N_k, 2) holding round(u * 65535).
+    correspondences.npz): one per frame k, encoded by solver.outputs.encode_map.
 
     Atlas maps (patch, uv) only: the baselines' maps (`track`, no atlas) stay in
     assets/correspondences.npz, which the API reads directly (no rows).
@@ -286,10 +270,9 @@ def correspondence_rows(job_id: str, path: Path) -> list[CorrespondenceMap]:
     rows = []
     for k in range(len(offsets) - 1 if atlas else 0):
         a, b = int(offsets[k]), int(offsets[k + 1])
-        q = np.round(np.clip(uv[a:b], 0.0, 1.0) * 65535.0).astype("<u2")
+        patch_bytes, uv_bytes = encode_map(patch[a:b], uv[a:b])
         rows.append(CorrespondenceMap(job_id=job_id, frame=k, n_points=b - a,
-                                      patch=patch[a:b].astype("<i2").tobytes(),
-                                      uv=q.tobytes()))
+                                      patch=patch_bytes, uv=uv_bytes))
     return rows
 
 
