@@ -8,6 +8,7 @@ the published tables.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -162,3 +163,32 @@ def evaluate_matches(
         ranks.append(rank)
     s_l2, rank, auc = _summarise(errors, ranks)
     return Scores(sL2=s_l2, rank=rank, AUC=auc, CD=None, pairs=n_pairs)
+
+
+def load_tracks(outdir: str | Path, ground_truth: str | Path
+                ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """What `score_tracks` needs from a run's output folder and a ground truth.
+
+    Returns the (T, M, 3) points of outdir/reconstruction.npz, the (T, V, 3)
+    vertices of the ground-truth NPZ, and whether the reconstruction has a
+    surface (the baselines nricp and cc track points and have none). OSError,
+    KeyError or ValueError (also when the frame counts differ).
+    """
+    with np.load(Path(outdir) / "reconstruction.npz") as rec:
+        points = rec["points"]
+        surface = "uv" in rec.files and "patch" in rec.files
+    with np.load(ground_truth) as gt:
+        vertices = gt["vertices"]
+    if len(vertices) != len(points):
+        raise ValueError(f"{len(points)} reconstructed frames but {len(vertices)} "
+                         "ground-truth frames")
+    return points, vertices, surface
+
+
+def score_tracks(points: np.ndarray, vertices: np.ndarray, *, surface: bool = True,
+                 n_pairs: int = 500, seed: int = 0) -> Scores:
+    """`evaluate_atlas` of (T, M, 3) points against (T, V, 3) ground-truth vertices,
+    both in the normalisation of the ground truth's first frame."""
+    centre, scale = normalisation(vertices[0])
+    return evaluate_atlas((points - centre) / scale, (vertices - centre) / scale,
+                          n_pairs=n_pairs, seed=seed, surface=surface)

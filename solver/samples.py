@@ -340,3 +340,21 @@ def write_sample(sample: SampleSequence, outdir: str | Path) -> dict[str, Path]:
     )
     written["ground_truth"] = gt
     return written
+
+
+def write_sample_library(folder: str | Path) -> list[Path]:
+    """Each sample's ground truth as folder/NAME.npz (vertices (T, V, 3), faces (F, 3)),
+    written once: an existing folder is left as it is. Returns the NPZ files there."""
+    from solver.files import atomic_write
+
+    folder = Path(folder)
+    if folder.is_dir():
+        return sorted(folder.glob("*.npz"))
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name in SAMPLES:
+        s = make_sample(name)
+        path = folder / f"{name}.npz"
+        atomic_write(path, lambda tmp, s=s: np.savez(tmp, vertices=s.gt_vertices, faces=s.faces))
+        out.append(path)
+    return out
