@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 
-@pytest.mark.parametrize("name", ["solver", "service", "worker", "worker.cli"])
+@pytest.mark.parametrize("name", ["solver", "service", "worker", "cli.main"])
 def test_packages_import(name: str) -> None:
     __import__(name)
 
@@ -39,7 +39,7 @@ def test_console_script_version() -> None:
 
 def test_service_does_not_import_torch() -> None:
     """service/ must stay torch-free: importing it in a fresh process loads no torch."""
-    code = "import sys, service, service.cli; print('torch' in sys.modules)"
+    code = "import sys, service, service.app, service.client; print('torch' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"

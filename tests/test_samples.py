@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from cli.main import main
 from solver.samples import SAMPLES, make_sample
 from solver.sequence import load_sequence, sample_mesh_sequence, validate_frames
-from worker.cli import main
 
 
 def _rot_y(angle: float) -> np.ndarray:
