@@ -338,7 +338,7 @@ class Lease:
             job.heartbeat_at = _now()
 
     def progress(self, p: Any | None, history: list[dict[str, Any]]) -> None:
-        """Write the solver's latest progress report p (solver.api.Progress, or None)
+        """Write the solver's latest progress report p (solver.run.Progress, or None)
         and the loss history since the last write ({iteration, elapsed_s, losses})."""
         with self.held() as (s, job):
             if p is not None:

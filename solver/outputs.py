@@ -13,13 +13,16 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 import solver
 from solver.contracts import frame_glb_name
 from solver.files import atomic_write
+
+if TYPE_CHECKING:
+    from solver.evaluation import Scores
 
 UV_SCALE = 65535.0  # a map's (u, v) are stored as round(u x UV_SCALE) in uint16
 
@@ -106,7 +109,7 @@ def write_glbs(outdir: Path) -> None:
 
 
 def score(outdir: Path, gt_vertices: np.ndarray, *, n_pairs: int = 500,
-          seed: int = 0) -> dict[str, float]:
+          seed: int = 0) -> Scores:
     """The docs/evaluation.md metrics (docs/evaluation.md) of outdir/reconstruction.npz
     against ground-truth vertices (T, V, 3), both normalised by the ground
     truth's first frame. Without a surface (tracked points: nricp, cc) CD is
@@ -120,9 +123,8 @@ def score(outdir: Path, gt_vertices: np.ndarray, *, n_pairs: int = 500,
     if len(gt) != len(points):
         raise ValueError(f"{len(points)} reconstructed frames but {len(gt)} ground-truth frames")
     centre, scale = normalisation(gt[0])
-    scores = evaluate_atlas((points - centre) / scale, (gt - centre) / scale, n_pairs=n_pairs,
-                            seed=seed, surface=surface)
-    return {k: float(v) for k, v in scores.as_dict().items() if v is not None}
+    return evaluate_atlas((points - centre) / scale, (gt - centre) / scale, n_pairs=n_pairs,
+                          seed=seed, surface=surface)
 
 
 def encode_map(patch: np.ndarray, uv: np.ndarray) -> tuple[bytes, bytes]:

@@ -243,7 +243,7 @@ class JobRunner:
         (solver.outputs.score; without a surface CD is left out)."""
         with np.load(self.ctx.store.path(self.job_id, "input/ground_truth.npz")) as z:
             gt = z["vertices"]
-        return score(outdir, gt)
+        return {k: float(v) for k, v in score(outdir, gt).as_dict().items() if v is not None}
 
     def finish(self, report: dict, metrics: dict[str, float]) -> str:
         """Maps, metrics and the final state in one transaction (Lease.finish)."""
