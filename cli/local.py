@@ -62,7 +62,7 @@ def reconstruct(input: str, output: str, method: str, preset: str, resume: bool,
     except ValueError as exc:
         return error(exc)
     # Quiet runs get a callback too, so that the solver runs the same way with and without.
-    progress, close = (_ignore, None) if quiet else progress_bar(config.iterations)
+    progress, close = (_ignore, None) if quiet else progress_bar(config.schedule.iterations)
     try:
         report = run_reconstruction(sequence.frames, config, output, progress=progress,
                                     resume=resume)

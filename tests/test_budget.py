@@ -59,8 +59,8 @@ def test_a_real_run_stays_under_its_estimate(tmp_path: Path) -> None:
     params = {**TINY, "schedule.iterations": 30, "schedule.iterations_per_frame": 1}
     flags = []
     for key, value in params.items():
-        flags += [f"--{key.replace('_', '-')}", *map(str, value if isinstance(value, list)
-                                                     else [value])]
+        text = ",".join(map(str, value)) if isinstance(value, list | tuple) else str(value)
+        flags += ["--set", f"{key}={text}"]
     tcsr = str(Path(sys.executable).with_name("tcsr"))
     measured = peak_rss([tcsr, "reconstruct", str(seq), "-o", str(tmp_path / "out"), "--quiet",
                          "--threads", "1", *flags])

@@ -139,11 +139,13 @@ def test_words_after_a_list_flag_join_until_the_next_option() -> None:
     assert join_variadic(["--", "--widths", "1"], flags) == ["--", "--widths", "1"]
 
 
-def test_today_schema_every_entry_has_its_flag() -> None:
+def test_the_public_parameters_have_their_own_flags() -> None:
     schema = parameter_schema()
     options = parameter_options(schema, section="s")
-    assert sorted(options.flags.values()) == sorted(k for k in schema
-                                                    if k not in ("method", "preset"))
+    assert sorted(options.flags.values()) == sorted(k for k, spec in schema.items()
+                                                    if spec["public"])
+    assert "schedule.iterations" in options.flags.values()
+    assert "model.code_size" not in options.flags.values()  # advanced: --set only
 
 
 def test_two_entries_with_one_flag_are_refused() -> None:
@@ -157,8 +159,8 @@ def test_two_entries_with_one_flag_are_refused() -> None:
 
 def test_reconstruct_bad_bool_is_an_error(tmp_path, capsys) -> None:
     code = main(["reconstruct", str(tmp_path / "in.npz"), "-o", str(tmp_path / "out"),
-                 "--align-frames", "maybe"])
-    assert code == 2 and "align_frames" in capsys.readouterr().err
+                 "--set", "start.align_frames=maybe"])
+    assert code == 2 and "start.align_frames" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 
