@@ -2,7 +2,7 @@
 
 The service refuses at submit a job that cannot fit its workers (memory) or
 their time limit, instead of letting a worker be killed for memory three times
-(service.jobs: poison job) or run for a day. Pure Python: the API imports it.
+(service.lifecycle: poison job) or run for a day. Pure Python: the API imports it.
 
 Peak memory is a sum of parts, each a count of float32 values (or weights)
 times the number of copies alive at once:

@@ -32,9 +32,10 @@ class Asset:
     surface: bool  # only methods with a surface (the atlas methods) write it
 
 
+ANIMATION_GLB = "animation.glb"
 FRAME_GLB = "frames/{k}.glb"
 ASSETS: dict[str, Asset] = {
-    "animation.glb": Asset("Animated surface (GLB: morph targets and an animation clip)", True),
+    ANIMATION_GLB: Asset("Animated surface (GLB: morph targets and an animation clip)", True),
     FRAME_GLB: Asset("One frame's surface (GLB)", True),
     "reconstruction.npz": Asset("Reconstruction samples (NPZ)", False),
     "input.npz": Asset("Input point clouds as used (NPZ)", False),
@@ -61,3 +62,9 @@ def asset_pattern(*, surface_only: bool = False) -> re.Pattern[str]:
 def frame_glb_name(k: int) -> str:
     """The asset name of frame k's GLB."""
     return FRAME_GLB.format(k=k)
+
+
+def frame_of_glb(name: str) -> int | None:
+    """k for the asset name of frame k's GLB, None for any other name."""
+    match = re.fullmatch(_FRAME_GLB_RE.replace(r"\d{1,5}", r"(\d{1,5})"), name)
+    return int(match.group(1)) if match else None

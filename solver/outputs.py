@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import solver
-from solver.contracts import frame_glb_name
+from solver.contracts import ANIMATION_GLB, frame_glb_name
 from solver.files import atomic_write
 
 if TYPE_CHECKING:
@@ -97,7 +97,7 @@ def glb_assets(outdir: Path) -> Iterator[tuple[str, bytes]]:
         grid, uv_axis, patch_ok = s["grid"], s["uv_axis"], s["patch_ok"]
     for k in range(len(grid)):
         yield frame_glb_name(k), frame_glb(grid[k], uv_axis, patch_ok)
-    yield "animation.glb", animation_glb(grid, uv_axis, patch_ok)
+    yield ANIMATION_GLB, animation_glb(grid, uv_axis, patch_ok)
 
 
 def write_glbs(outdir: Path) -> None:

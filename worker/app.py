@@ -1,7 +1,7 @@
 """The workers' Celery app: the service's app (service.queue.make_celery) with
 the task `tcsr.run_job` registered on it, and what that task runs jobs with.
 
-`tcsr worker` (worker.run) and the in-process worker of `tcsr serve`
+`tcsr worker` (worker.node) and the in-process worker of `tcsr serve`
 (worker.embedded) each build one with create_worker_app;
 `celery -A worker.app worker` builds one from the environment's settings.
 """

@@ -7,7 +7,7 @@ from fastapi.responses import FileResponse, Response
 
 from service.routes.deps import State, User, succeeded
 from solver.config import has_surface
-from solver.contracts import ASSETS, asset_pattern
+from solver.contracts import ASSETS, asset_pattern, frame_of_glb
 
 router = APIRouter()
 ASSET_RE = asset_pattern()
@@ -36,8 +36,9 @@ def get_asset(job_id: str, name: str, state: State, user: User) -> Response:
             have = ", ".join(state.list_assets(job_id))
             raise HTTPException(404, f"method {job.method} produces no surface, so no "
                                      f"{name}; its assets are {have}")
-        if name.startswith("frames/"):
-            raise HTTPException(404, f"no frame {name[7:-4]}: the job has frames "
+        frame = frame_of_glb(name)
+        if frame is not None:
+            raise HTTPException(404, f"no frame {frame}: the job has frames "
                                      f"0..{job.n_frames - 1}")
         raise HTTPException(404, f"asset {name!r} is missing")
     media = {"glb": "model/gltf-binary", "json": "application/json"}.get(

@@ -7,13 +7,14 @@ from service.db import Job, JobStatus
 from service.routes.deps import PREFIX
 from service.schemas import FrameInfo, JobDetail, JobSummary, LossPoint, Timings
 from service.state import ServiceState
+from solver.contracts import ANIMATION_GLB
 
 
 def _links(job_id: str) -> dict[str, str]:
     base = f"{PREFIX}/jobs/{job_id}"
     return {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
             "restart": f"{base}/restart", "assets": f"{base}/assets",
-            "animation": f"{base}/assets/animation.glb",
+            "animation": f"{base}/assets/{ANIMATION_GLB}",
             "correspondences": f"{base}/correspondences"}
 
 
