@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from solver.config import SolverConfig
+from solver.config.sections import ModelSection
 from solver.files import atomic_write
 from solver.losses import chamfer, metric_tensor
 from solver.model import AtlasModel, initial_patches
@@ -77,12 +78,10 @@ def normalise_frames(
     return out, centre, scale
 
 
-def build_model(config: SolverConfig, n_frames: int) -> AtlasModel:
-    return AtlasModel(
-        config.model.n_patches, config.model.code_size, config.model.encoder_widths,
-        config.model.decoder_widths,
-        n_frames=n_frames if config.model.frame_offsets else 0,
-    )
+def build_model(model: ModelSection, n_frames: int) -> AtlasModel:
+    """The atlas network of the configuration's `model` section for n_frames frames."""
+    return AtlasModel(model.n_patches, model.code_size, model.encoder_widths,
+                      model.decoder_widths, n_frames=n_frames if model.frame_offsets else 0)
 
 
 class Trainer:
@@ -99,7 +98,7 @@ class Trainer:
         self.device = device
         self.precision = resolve_precision(config.schedule.precision, device)
         torch.manual_seed(config.seed)
-        self.model = build_model(config, len(frames))
+        self.model = build_model(config.model, len(frames))
         self.model.decoder.reset_parameters(output_gain=config.model.output_gain,
                                             uv_gain=config.model.uv_gain)
         if config.start.place_patches:

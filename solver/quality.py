@@ -29,10 +29,13 @@ validation against ground truth.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from solver.config.sections import QualitySection
 
 VERDICTS = ("good", "check", "poor")
 
@@ -58,10 +61,9 @@ class QualitySettings:
     coverage_check: float = 0.02
 
 
-def settings_from(config: Any) -> QualitySettings:
+def settings_from(section: QualitySection) -> QualitySettings:
     """The report's settings with a run's thresholds (its `quality` section)."""
-    return QualitySettings(frame_check=config.quality.strain_check,
-                           frame_poor=config.quality.strain_poor)
+    return QualitySettings(frame_check=section.strain_check, frame_poor=section.strain_poor)
 
 
 def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float

@@ -155,7 +155,7 @@ def run_atlas(
 
     quality, strain, measured = assess(points, patch, frames, patch_ok=patch_ok,
                                        surface=_dense_surface(grid, patch_ok),
-                                       settings=settings_from(config))
+                                       settings=settings_from(config.quality))
     per_vertex = vertex_strain(strain, measured, patch, uv, patch_ok, grid.shape[2])
 
     report_progress("writing", total, OPTIMISING_SHARE + 0.04)

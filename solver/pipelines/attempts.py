@@ -87,7 +87,7 @@ class Attempts:
         patch_ok = recon.patch_ok()
         points, _, patch = recon.scoring_sample(patch_ok)
         quality, _, _ = assess(points, patch, p.frames, patch_ok=patch_ok,
-                               settings=settings_from(p.config))
+                               settings=settings_from(p.config.quality))
         return Attempt(k, trainer.config.seed, trainer, recon, patch_ok, quality)
 
     def train(self, on_log, should_stop) -> Attempt:

@@ -141,7 +141,7 @@ def run_tracking(
     # Tracked points have no patches: every point is its own, so the strain
     # measures how far each one moves against its neighbours (solver.quality).
     quality, _, _ = assess(points, np.arange(points.shape[1]), frames, surface=list(points),
-                           settings=settings_from(config))
+                           settings=settings_from(config.quality))
     motion = motion_fit(points, ref, frames)
     judge_motion(quality, motion)
     result = {
