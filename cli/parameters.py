@@ -1,10 +1,10 @@
 """Solver parameters on the command line, read from solver.config.parameter_schema().
 
 The schema maps a key (a name, or a dotted path such as "model.code_size") to
-{type, default, description} and optionally public, choices, minimum and maximum; type
-is one of "int", "float", "bool", "str", "list[int]", "list[float]". Each public
-entry (public true, or no "public" key) gets a flag of its own named after the
-key's last component; every entry can be set with `--set KEY=VALUE`. Values are
+{type, default, description, public} and optionally choices, minimum and
+maximum; type is one of "int", "float", "bool", "str", "list[int]",
+"list[float]". Each public entry gets a flag of its own named after the key's
+last component; every entry can be set with `--set KEY=VALUE`. Values are
 parsed by the entry's type here, so a bad one is a usage error (exit 2) naming
 the parameter; the configuration checks the rest when it is made.
 """
@@ -87,8 +87,8 @@ def _check_bounds(key: str, spec: Spec, value: Any) -> None:
 
 
 def is_public(spec: Spec) -> bool:
-    """Whether an entry gets a flag of its own (public true, or no "public" key)."""
-    return bool(spec.get("public", True))
+    """Whether an entry gets a flag of its own (the schema marks the public set)."""
+    return bool(spec.get("public"))
 
 
 def flag_name(key: str) -> str:

@@ -149,8 +149,8 @@ def test_the_public_parameters_have_their_own_flags() -> None:
 
 
 def test_two_entries_with_one_flag_are_refused() -> None:
-    clash = {"a.seed": {"type": "int", "default": 0, "description": ""},
-             "b.seed": {"type": "int", "default": 0, "description": ""}}
+    clash = {"a.seed": {"type": "int", "default": 0, "description": "", "public": True},
+             "b.seed": {"type": "int", "default": 0, "description": "", "public": True}}
     with pytest.raises(ValueError, match="--seed"):
         parameter_options(clash, section="s")
     with pytest.raises(ValueError, match="--seed"):
