@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from solver.config import SolverConfig, make_config
 from solver.correspondence import CorrespondenceMaps, map_frame, surface_points
 from solver.evaluation import (
     draw_pairs,
@@ -225,3 +226,28 @@ def test_protocol_on_the_real_walking_cat(shared_data) -> None:
     ])
     scores = evaluate_atlas(independent, gt, n_pairs=100)
     assert scores.AUC < 10.0 and scores.sL2 > 300
+
+
+def test_parameters_are_named_by_their_path_and_a_flat_name_gets_a_hint() -> None:
+    """Overrides take a path or nested sections; an unknown name is refused with
+    the path it most likely meant (the flat names of earlier versions)."""
+    by_path = make_config("our", overrides={"model.code_size": 32, "schedule.iterations": 9})
+    nested = make_config("our", overrides={"model": {"code_size": 32},
+                                           "schedule": {"iterations": 9}})
+    assert by_path == nested and by_path.model.code_size == 32
+    with pytest.raises(ValueError, match=r"'iterations'; did you mean 'schedule\.iterations'"):
+        make_config("our", overrides={"iterations": 9})
+    with pytest.raises(ValueError, match=r"'refine_iterations'; did you mean 'refine\.steps'"):
+        make_config("our", overrides={"refine_iterations": 9})
+    with pytest.raises(ValueError, match=r"unknown parameter 'model'$"):
+        make_config("our", overrides={"model": 3})
+
+
+def test_a_flat_configuration_stored_by_an_earlier_version_is_read() -> None:
+
+    stored = {"method": "our", "preset": "fast", "iterations": 30, "n_patches": 4,
+              "refine_iterations": 0, "code_gain": 1.0, "progressive": False}
+    config = SolverConfig.from_dict(stored)
+    assert (config.schedule.iterations, config.model.n_patches, config.refine.steps) == (30, 4, 0)
+    assert not config.progressive.enabled
+    assert SolverConfig.from_dict(config.to_dict()) == config

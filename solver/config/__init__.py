@@ -138,17 +138,39 @@ class SolverConfig(BaseModel):
         return make_config(method, preset, data)
 
 
+def _unknown(path: str) -> ValueError:
+    """The error for an unknown path, with the path meant where it can tell
+    (the flat name of earlier versions, or the field's own name)."""
+    leaf = path.rsplit(".", 1)[-1]
+    known = [p for p in parameter_paths() if p.rsplit(".", 1)[-1] == leaf]
+    meant = legacy.FLAT_TO_PATH.get(path) or (known[0] if len(known) == 1 else None)
+    hint = f"; did you mean {meant!r}?" if meant and meant != path else ""
+    return ValueError(f"unknown parameter {path!r}{hint}")
+
+
 def _set(data: dict[str, Any], path: str, value: Any) -> None:
     *sections, name = path.split(".")
     node = data
     for part in sections:
         child = node.get(part)
         if not isinstance(child, dict):
-            raise ValueError(f"unknown parameter {path!r}")
+            raise _unknown(path)
         node = child
-    if name not in node:
-        raise ValueError(f"unknown parameter {path!r}")
+    if name not in node or isinstance(node[name], dict):
+        raise _unknown(path)
     node[name] = value
+
+
+def parameter_paths() -> list[str]:
+    """Every parameter's path ("section.field"; "seed" and "device" at the top)."""
+    paths = []
+    for name, info in SolverConfig.model_fields.items():
+        section = info.annotation
+        if isinstance(section, type) and issubclass(section, BaseModel):
+            paths += [f"{name}.{field}" for field in section.model_fields]
+        elif name not in ("method", "preset"):
+            paths.append(name)
+    return paths
 
 
 def _flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
