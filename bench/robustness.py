@@ -3,7 +3,7 @@
 For N seeds of one sequence and variant: each seed's run scored with the
 protocol of docs/evaluation.md (sL2, AUC, gross matches: errors above sqrt(0.02))
 and judged by its quality report (solver.quality), then, where the report
-says poor, recovery: the pipeline's next attempts (solver.pipelines.atlas.attempt_seed,
+says poor, recovery: the pipeline's next attempts (solver.pipelines.attempts.attempt_seed,
 the same seeds `run_reconstruction` trains with recovery_attempts > 0), the
 best by the report kept. Rows are printed before and after recovery, then a
 summary: min / median / mean AUC, broken runs (> 1% gross), runs flagged,
@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.accuracy import prepare
 from solver.config import make_config
 from solver.evaluation import GROSS_ERROR, pck_auc
-from solver.pipelines.atlas import attempt_seed
+from solver.pipelines.attempts import attempt_seed
 from solver.quality import QualitySettings, assess
 
 BROKEN = 0.01  # a run with more gross matches than this is broken

@@ -83,7 +83,7 @@ def main() -> None:
 
     from solver.config import make_config
     from solver.optimize import Trainer
-    from solver.pipelines.atlas import prepare_training
+    from solver.pipelines.prepare import prepare_training
     from solver.reconstruction import Reconstruction
     from solver.sequence import validate_frames
 

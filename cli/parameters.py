@@ -6,7 +6,8 @@ maximum; type is one of "int", "float", "bool", "str", "list[int]",
 "list[float]". Each public entry gets a flag of its own named after the key's
 last component; every entry can be set with `--set KEY=VALUE`. Values are
 parsed by the entry's type here, so a bad one is a usage error (exit 2) naming
-the parameter; the configuration checks the rest when it is made.
+the parameter; ranges and choices are the configuration's, checked when it is
+made (solver.config), which the command reports with the same exit code.
 """
 
 from __future__ import annotations
@@ -69,21 +70,7 @@ def parse_value(key: str, spec: Spec, text: str) -> Any:
         value = _parse(kind, text)
     except (ValueError, OverflowError):
         raise ValueError(f"parameter {key!r}: expected {EXPECTED[kind]}, got {text!r}") from None
-    _check_bounds(key, spec, value)
     return value
-
-
-def _check_bounds(key: str, spec: Spec, value: Any) -> None:
-    choices, low, high = spec.get("choices"), spec.get("minimum"), spec.get("maximum")
-    if choices is not None and value not in choices:
-        raise ValueError(f"parameter {key!r}: {value!r} is not one of "
-                         + ", ".join(map(str, choices)))
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return
-    if low is not None and value < low:
-        raise ValueError(f"parameter {key!r}: {value!r} is below the minimum {low!r}")
-    if high is not None and value > high:
-        raise ValueError(f"parameter {key!r}: {value!r} is above the maximum {high!r}")
 
 
 def is_public(spec: Spec) -> bool:

@@ -49,7 +49,7 @@ ASSETS: dict[str, Asset] = {
 COPIED_FILES = tuple(n for n in ASSETS if not n.endswith(".glb"))
 """The solver's own files that become assets as they are (the GLBs are exported)."""
 
-_FRAME_GLB_RE = r"frames/\d{1,5}\.glb"
+_FRAME_GLB_RE = r"frames/(\d{1,5})\.glb"
 
 
 def asset_pattern(*, surface_only: bool = False) -> re.Pattern[str]:
@@ -66,5 +66,5 @@ def frame_glb_name(k: int) -> str:
 
 def frame_of_glb(name: str) -> int | None:
     """k for the asset name of frame k's GLB, None for any other name."""
-    match = re.fullmatch(_FRAME_GLB_RE.replace(r"\d{1,5}", r"(\d{1,5})"), name)
+    match = re.fullmatch(_FRAME_GLB_RE, name)
     return int(match.group(1)) if match else None

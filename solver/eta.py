@@ -61,7 +61,7 @@ class StepClock:
     @classmethod
     def for_config(cls, config, start: int = 0, clock=time.monotonic) -> StepClock:
         """A clock for one attempt of a SolverConfig (its iterations and
-        precision already resolved, as solver.pipelines.atlas.prepare_training does)."""
+        precision already resolved, as solver.pipelines.prepare.prepare_training does)."""
         steps = config.schedule.iterations
         sampling = config.sampling
         if sampling.late_atlas_points and sampling.late_atlas_points != sampling.atlas_points:

@@ -19,7 +19,7 @@ from solver.config.sections import ModelSection
 from solver.files import atomic_write
 from solver.losses import chamfer, metric_tensor
 from solver.model import AtlasModel, initial_patches
-from solver.nearest import FrameNeighbours, cloud_motion
+from solver.nearest import FrameNeighbours
 from solver.schedule import FrameSampler
 from solver.terms import StepBatch, build_terms
 
@@ -119,13 +119,7 @@ class Trainer:
         self.seen = np.zeros(len(frames), dtype=bool)  # frames whose offset is in use
         self.frames = [torch.from_numpy(f).to(device) for f in frames]
         self.neighbours = FrameNeighbours(self.frames) if config.sampling.dense_nearest else None
-        # The jump hinge's allowance for frames i, j: JUMP_FACTOR x the clouds'
-        # motion summed from i to j (path[k] = motion from frame 0 to frame k).
-        self.motion_path = None
-        if config.losses.alpha_jump > 0:
-            motion = cloud_motion(frames)
-            self.motion_path = np.concatenate([[0.0], np.cumsum(motion)])
-        self.terms = build_terms(config, self.motion_path)  # besides Chamfer (solver.terms)
+        self.terms = build_terms(config, frames)  # besides Chamfer (solver.terms)
         self.sampler = FrameSampler(
             len(frames),
             delta=config.losses.delta,

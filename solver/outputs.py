@@ -22,6 +22,7 @@ from solver.contracts import ANIMATION_GLB, frame_glb_name
 from solver.files import atomic_write
 
 if TYPE_CHECKING:
+    from solver.config import SolverConfig
     from solver.evaluation import Scores
 
 UV_SCALE = 65535.0  # a map's (u, v) are stored as round(u x UV_SCALE) in uint16
@@ -69,7 +70,7 @@ def subsample(frames: list[np.ndarray], max_points: int, rng: np.random.Generato
     return kept, notes
 
 
-def run_facts(config: Any, device: str, threads: int | None, frames: list[np.ndarray],
+def run_facts(config: SolverConfig, device: str, threads: int | None, frames: list[np.ndarray],
               started: float) -> dict[str, Any]:
     """The report's fields that every method writes (started: time.monotonic())."""
     return {

@@ -19,6 +19,7 @@ from solver.losses import (
     metric_consistency,
     rigid_target_loss,
 )
+from solver.nearest import cloud_motion
 from solver.rigid import random_rigid
 
 if TYPE_CHECKING:
@@ -132,14 +133,15 @@ class RigidTerm:
         return rigid_target_loss(surface, target)
 
 
-def build_terms(config: SolverConfig, motion_path: np.ndarray | None) -> list[Term]:
+def build_terms(config: SolverConfig, frames: list[np.ndarray]) -> list[Term]:
     """The terms a run trains with besides Chamfer (weight 1), in the order they
-    are added: jump, metric, dsr, rigid. motion_path: see JumpTerm (None
-    without the jump hinge)."""
+    are added: jump, metric, dsr, rigid. frames: the T normalised (N_k, 3)
+    training clouds (the jump hinge measures their motion)."""
     losses = config.losses
     terms: list[Term] = []
-    if losses.alpha_jump > 0 and motion_path is not None:
-        terms.append(JumpTerm(losses.alpha_jump, motion_path))
+    if losses.alpha_jump > 0:
+        path = np.concatenate([[0.0], np.cumsum(cloud_motion(frames))])
+        terms.append(JumpTerm(losses.alpha_jump, path))
     if losses.alpha_mc > 0:
         terms.append(MetricTerm(losses.alpha_mc))
     if config.method == "dsr":

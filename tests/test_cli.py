@@ -104,9 +104,7 @@ def test_private_entries_have_no_flag_but_are_listed() -> None:
 @pytest.mark.parametrize("args, named", [
     (["--frame-offsets", "maybe"], "losses.frame_offsets"),
     (["--set", "losses.frame_offsets=2"], "losses.frame_offsets"),
-    (["--set", "model.code_size=0"], "model.code_size"),  # below the minimum
     (["--code-size", "1.5"], "model.code_size"),
-    (["--device", "tpu"], "runtime.device"),  # not a choice
     (["--set", "model.encoder_widths=16,x"], "model.encoder_widths"),
     (["--set", "model.nosuch=1"], "model.nosuch"),
     (["--set", "model.code_size"], "model.code_size"),  # no "="
@@ -114,6 +112,18 @@ def test_private_entries_have_no_flag_but_are_listed() -> None:
 def test_bad_values_are_usage_errors_naming_the_parameter(args, named) -> None:
     code, out = _run(NESTED, *args)
     assert code == 2 and named in out, out
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--set", "model.code_size=0"], "model.code_size"),  # below the minimum
+    (["--device", "tpu"], "device"),  # not a choice
+])
+def test_values_out_of_the_configurations_range_exit_2_naming_it(args, named, tmp_path,
+                                                                 capsys) -> None:
+    """Ranges and choices are the configuration's (solver.config), not the CLI's."""
+    code = main(["reconstruct", str(tmp_path / "in.npz"), "-o", str(tmp_path / "out"), *args])
+    assert code == 2 and f"'{named}'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("text, value", [

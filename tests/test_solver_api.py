@@ -315,7 +315,7 @@ def test_prepare_training_is_the_path_run_reconstruction_takes(sample, tmp_path)
     """A Trainer on prepare_training's output follows run_reconstruction's
     trajectory exactly (bench/window_probe.py relies on it)."""
     from solver.optimize import Trainer
-    from solver.pipelines.atlas import prepare_training
+    from solver.pipelines.prepare import prepare_training
     from solver.reconstruction import Reconstruction
 
     # The atlas's own sample: without the refinement that follows training.

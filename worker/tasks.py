@@ -187,7 +187,7 @@ class JobRunner:
                 self.lease.set_stage("writing assets")
                 surface = has_surface(config.method)
                 self.write_assets(outdir, surface=surface)
-            metrics = self.metrics(outdir, surface=surface) if job.has_ground_truth else {}
+            metrics = self.metrics(outdir) if job.has_ground_truth else {}
             return self.finish(report, metrics)
         except Cancelled:
             self.flush()
@@ -238,7 +238,7 @@ class JobRunner:
             if (outdir / name).is_file():
                 store.copy_in(self.job_id, f"assets/{name}", outdir / name)
 
-    def metrics(self, outdir, *, surface: bool = True) -> dict[str, float]:
+    def metrics(self, outdir) -> dict[str, float]:
         """The docs/evaluation.md metrics against the uploaded ground truth
         (solver.outputs.score; without a surface CD is left out)."""
         with np.load(self.ctx.store.path(self.job_id, "input/ground_truth.npz")) as z:

@@ -163,14 +163,7 @@ def _set(data: dict[str, Any], path: str, value: Any) -> None:
 
 def parameter_paths() -> list[str]:
     """Every parameter's path ("section.field"; "seed" and "device" at the top)."""
-    paths = []
-    for name, info in SolverConfig.model_fields.items():
-        section = info.annotation
-        if isinstance(section, type) and issubclass(section, BaseModel):
-            paths += [f"{name}.{field}" for field in section.model_fields]
-        elif name not in ("method", "preset"):
-            paths.append(name)
-    return paths
+    return [p for p in _flatten(SolverConfig().to_dict()) if p not in ("method", "preset")]
 
 
 def _flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -264,7 +257,7 @@ def effective_window_end(config: SolverConfig, n_frames: int) -> float:
     return min(p.end, round(end, 6))
 
 
-def _kind(annotation: Any, default: Any) -> str:
+def _kind(default: Any) -> str:
     if isinstance(default, bool):
         return "bool"
     if isinstance(default, tuple):
@@ -282,7 +275,7 @@ def _fields(model: type[BaseModel], defaults: BaseModel, prefix: str) -> dict[st
         if name in ("method", "preset"):
             continue
         spec: dict[str, Any] = {
-            "type": _kind(info.annotation, value),
+            "type": _kind(value),
             "default": list(value) if isinstance(value, tuple) else value,
             "description": info.description or "",
             "public": bool((info.json_schema_extra or {}).get("public")),

@@ -23,14 +23,14 @@ from solver.correspondence import (
 )
 from solver.files import atomic_write
 from solver.outputs import Progress, run_facts, save_npz, write_report
-from solver.pipelines.attempts import Attempts, attempt_seed
-from solver.pipelines.prepare import PreparedInput, prepare_training
+from solver.pipelines.attempts import Attempts
+from solver.pipelines.prepare import prepare_training
 from solver.quality import assess, settings_from, vertex_strain
 from solver.refine import RefineSettings, refine_surface
 from solver.sequence import validate_frames
 from solver.uv import dense_uv
 
-__all__ = ["PreparedInput", "attempt_seed", "prepare_training", "run_atlas"]
+__all__ = ["refine_seconds_prior", "run_atlas"]
 
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
 REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refine)

@@ -62,7 +62,7 @@ function isFileField(s) {
 }
 
 /** The input's id for a parameter path: "model.code_size" -> "param-model-code_size". */
-export const paramId = (name) => `param-${name.replace(/\./g, "-")}`;
+const paramId = (name) => `param-${name.replace(/\./g, "-")}`;
 
 function fieldInput(name, spec, value) {
   const type = spec.type || "str";
