@@ -1,30 +1,35 @@
-"""Refinement: the atlas's surface grids as explicit meshes with one shared metric.
+"""Refinement: the atlas's surface grids as explicit meshes with one shared rest shape.
 
 The neural atlas ties a frame's metric only to its neighbours' (|i - j| <=
 delta), so material points slide a little along the surface from frame to
-frame and the slides add up over the sequence. The refinement applies the
-method's idea once more, globally: every patch's R x R grid keeps its vertices
-and connectivity in every frame (so (patch, u, v) keeps naming one material
-point), the vertex positions of each frame are the variables, initialised
-from the trained atlas, and one *rest metric* per edge (a squared length,
-shared by all frames) is a variable too. The energy, summed over frames t:
+frame. The refinement ties every frame to every other: each patch's R x R
+grid keeps its vertices and connectivity in every frame (so (patch, u, v)
+keeps naming one material point), the vertex positions of each frame are
+the variables, initialised from the trained atlas, and one *rest shape* (a
+position per vertex, shared by all frames) is a variable too. The energy:
 
     E = mean_t [ chamfer_t(X_t, cloud_t) ]
-        + alpha_metric * mean_{t,e} rho( |e_t|^2 / L0_e - exp(lambda_e) )
+        + alpha_arap * mean_{t,i,j} rho( |(x_tj - x_ti) - R_ti (y_j - y_i)|^2 / h^2 )
+        + alpha_metric * mean_{t,e} rho_m( |e_t|^2 / L0_e - exp(lambda_e) )
         + alpha_smooth * mean_t |Lap(X_t - X0_t)|^2 / h^2
 
 - chamfer_t: point-to-surface both ways, on the grid's vertices and quad
   centres against the frame's input cloud (nearest points refreshed every
   few steps, ICP style);
-- the rest squared length of edge e is L0_e exp(lambda_e), with L0_e the
-  median over frames of the atlas's; every frame's edge must match it, so
-  every frame is tied to every other, not only to its neighbours;
-  rho(r) = sqrt(r^2 + c^2) - c, robust, so joints can stretch where the data
-  says so; edges are the grid's u, v and both diagonal edges of each quad
-  (three independent lengths a triangle, so the first fundamental form);
-- Lap is the grid Laplacian of the displacement from the atlas, h the mean
-  edge length: the refinement corrects the atlas smoothly, it does not
-  refit it.
+- the rigidity term (as-rigid-as-possible, Sorkine and Alexa 2007, against a
+  rest shape y shared by all frames): every vertex i has a ring of
+  neighbours j drawn within arap_radius in the atlas's middle frame, on any
+  patch, so rings stitch the patches together; each frame's ring must be a
+  rotated copy of the rest ring, R_ti the best rotation (Procrustes, refreshed
+  with the matches). rho(s) = sqrt(s + c^2) - c, so a joint may bend where the
+  data says so. Unlike edge lengths this sees a slide: a ring that slid along
+  a curved surface no longer has the rest ring's shape;
+- the shared rest metric (off in the preset: the sequences stretch, and a
+  metric prior pays for a stretch by sliding material, docs/refinement.md):
+  one rest squared length L0_e exp(lambda_e) per grid edge (u, v and both
+  diagonals), rho_m(r) = sqrt(r^2 + c^2) - c;
+- Lap is the grid Laplacian of the displacement from the atlas (off in the
+  preset), h^2 the mean squared grid edge length.
 
 All lengths in normalised units (the first frame's largest bounding-box side
 is 1). Shapes: T frames, P patches, K kept patches, R grid resolution.
@@ -48,19 +53,26 @@ class RefineSettings:
     """The refinement's weights and budget (normalised units).
 
     iterations: Adam steps over all frames at once.
-    alpha_metric, alpha_smooth: the weights of E above.
-    robust: c of the robust penalty on relative squared-length residuals.
+    alpha_arap, alpha_metric, alpha_smooth: the weights of E above.
+    arap_radius, arap_neighbours: the rigidity rings (normalised units, at least
+        two grid spacings; count).
+    arap_robust: c of the rigidity's robust penalty (on squared residuals / h^2).
+    robust: c of the metric's robust penalty on relative squared-length residuals.
     match_every: steps between nearest-point refreshes.
     learning_rate: Adam's, in normalised length units per step.
     """
 
     iterations: int = 300
-    alpha_metric: float = 1e-3
-    alpha_smooth: float = 1e-3
+    alpha_metric: float = 0.0
+    alpha_smooth: float = 0.0
     robust: float = 0.05
     match_every: int = 5
     learning_rate: float = 4e-3
     cloud_points: int = 4000  # input points of each frame drawn at each refresh
+    alpha_arap: float = 1e-3
+    arap_radius: float = 0.06
+    arap_neighbours: int = 12
+    arap_robust: float = 1.0
 
 
 @dataclass
@@ -85,6 +97,25 @@ def grid_edges(n_patches: int, resolution: int) -> np.ndarray:
         (idx[:, 1:, :-1], idx[:, :-1, 1:]),  # anti-diagonal
     ]
     return np.concatenate([np.stack([a.ravel(), b.ravel()], axis=1) for a, b in pairs])
+
+
+def arap_rings(x0: np.ndarray, neighbours: int, radius: float, pool: int = 48,
+               seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each vertex's ring for the rigidity term, from the middle frame of x0
+    (T, K, R, R, 3), normalised units: `neighbours` vertices drawn from its
+    `pool` nearest (any patch) within radius. Returns centre (N,) int64, ring
+    (N, k) int64 and weight (N, k) float32 (0 where a slot found no vertex)."""
+    middle = np.ascontiguousarray(x0[len(x0) // 2].reshape(-1, 3), dtype=np.float32)
+    pool = min(pool, len(middle) - 1)
+    neighbours = min(neighbours, pool)
+    dist, near = KDTree(middle).query(middle, k=pool + 1)
+    dist, near = dist.reshape(len(middle), -1), near.reshape(len(middle), -1)
+    rng = np.random.default_rng(seed)
+    score = np.where(dist[:, 1:] <= radius, rng.random(dist[:, 1:].shape), np.inf)
+    pick = np.argsort(score, axis=1)[:, :neighbours]
+    weight = (np.take_along_axis(score, pick, 1) < np.inf).astype(np.float32)
+    ring = np.take_along_axis(near[:, 1:], pick, 1).astype(np.int64)
+    return np.arange(len(middle), dtype=np.int64), ring, weight
 
 
 def _samples(x: torch.Tensor) -> torch.Tensor:
@@ -165,7 +196,15 @@ def refine_surface(
         rest0 = rest0.clamp_min(1e-3 * float(rest0.mean()))  # near-degenerate edges
         spacing2 = float(start_lengths.mean())  # h^2
     log_rest = torch.zeros_like(rest0, requires_grad=True)
-    optimiser = torch.optim.Adam([x, log_rest], lr=settings.learning_rate)
+    variables = [x, log_rest]
+    if settings.alpha_arap > 0:
+        radius = max(settings.arap_radius, 2.0 * spacing2**0.5)  # a coarse grid's rings
+        centre, ring, ring_w = (torch.from_numpy(a) for a in arap_rings(
+            x0.numpy(), settings.arap_neighbours, radius, seed=seed))
+        rest_shape = x0[n_frames // 2].reshape(-1, 3).clone().requires_grad_(True)
+        variables.append(rest_shape)
+        rotations = torch.zeros(0)
+    optimiser = torch.optim.Adam(variables, lr=settings.learning_rate)
     rng = np.random.default_rng(seed)
     c = settings.robust
 
@@ -202,13 +241,32 @@ def refine_surface(
         smooth = _laplacian(x - x0).pow(2).sum(-1).mean() / spacing2
         total = to_cloud + from_cloud + settings.alpha_metric * metric \
             + settings.alpha_smooth * smooth
+        if settings.alpha_arap > 0:
+            flat = x.reshape(n_frames, -1, 3)
+            e_t = flat[:, ring] - flat[:, centre, None]  # (T, N, k, 3)
+            e_rest = rest_shape[ring] - rest_shape[centre, None]  # (N, k, 3)
+            if it % settings.match_every == 0:
+                with torch.no_grad():
+                    cov = torch.einsum("nki,tnkj->tnij", e_rest * ring_w[..., None], e_t)
+                    u, _, vh = torch.linalg.svd(cov)
+                    flip = torch.sign(torch.linalg.det(u @ vh))
+                    u = torch.cat([u[..., :2], u[..., 2:] * flip[..., None, None]], dim=-1)
+                    rotations = (u @ vh).transpose(-1, -2)  # maps rest edges to frame t's
+            rotated = torch.einsum("tnij,nkj->tnki", rotations, e_rest)
+            r2 = (e_t - rotated).pow(2).sum(-1) / spacing2
+            ca = settings.arap_robust
+            arap = ((torch.sqrt(r2 + ca * ca) - ca) * ring_w).sum() \
+                / (ring_w.sum().clamp_min(1) * n_frames)
+            total = total + settings.alpha_arap * arap
+        else:
+            arap = torch.zeros(())
 
         optimiser.zero_grad(set_to_none=True)
         total.backward()
         optimiser.step()
         losses = {name: float(value.detach()) for name, value in (
             ("total", total), ("chamfer", to_cloud + from_cloud), ("metric", metric),
-            ("smooth", smooth))}
+            ("smooth", smooth), ("arap", arap))}
         for key, value in losses.items():
             sums[key] = sums.get(key, 0.0) + value
         count += 1

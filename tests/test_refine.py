@@ -72,7 +72,7 @@ def test_the_shared_metric_makes_every_frame_agree() -> None:
     distortion = {}
     for alpha in (0.0, 0.3):
         settings = RefineSettings(iterations=300, alpha_metric=alpha, alpha_smooth=1e-3,
-                                  learning_rate=2e-3)
+                                  alpha_arap=0.0, learning_rate=2e-3)
         out = refine_surface(start, clouds, np.ones(1, bool), 1.0, settings).grid
         distortion[alpha] = np.abs(squared_lengths(out) / rest - 1).mean(axis=1)
         fit = np.linalg.norm(out[[0, 1, 3, 4]] - truth[[0, 1, 3, 4]], axis=-1).mean()
@@ -81,6 +81,25 @@ def test_the_shared_metric_makes_every_frame_agree() -> None:
     assert distortion[0.0][2] > 0.5 * before
     assert distortion[0.3][2] < 0.25 * before
     assert distortion[0.3].max() < 0.3 * distortion[0.0].max()
+
+
+def test_the_shared_rest_shape_brings_a_slid_frame_back() -> None:
+    """A frame whose material points slid along the surface: Chamfer cannot see
+    it, and the shared metric restores its edge lengths but leaves the points
+    where they slid; the rigidity against the shared rest shape sees that the
+    slid frame's neighbourhoods no longer have the others' shape, and moves
+    its points most of the way back to the truth."""
+    truth, start, clouds = sequence(slid=1, slide=0.15)
+    error = {}
+    for name, weights in {"metric": {"alpha_metric": 0.3, "alpha_arap": 0.0},
+                          "rigidity": {"alpha_arap": 0.3, "arap_radius": 0.25}}.items():
+        settings = RefineSettings(iterations=300, **weights)
+        out = refine_surface(start, clouds, np.ones(1, bool), 1.0, settings).grid
+        error[name] = np.linalg.norm(out - truth, axis=-1).mean(axis=(1, 2, 3))
+        assert error[name][[0, 2, 3, 4]].max() < 0.03  # the others stay (spacing 0.11)
+    before = np.linalg.norm(start[1] - truth[1], axis=-1).mean()
+    assert error["metric"][1] > 0.7 * before
+    assert error["rigidity"][1] < 0.5 * before
 
 
 def test_refinement_fits_the_clouds_and_leaves_collapsed_patches_alone() -> None:
@@ -122,7 +141,8 @@ def test_the_fast_preset_refines_and_the_baselines_do_not() -> None:
         assert make_config(method).refine.steps == 0
     assert make_config("atlasnet", overrides={"refine.steps": 7}).refine.steps == 7
     for bad in ({"refine.steps": -1}, {"refine.alpha_metric": float("inf")},
-                {"refine.alpha_smooth": -1.0}):
+                {"refine.alpha_smooth": -1.0}, {"refine.alpha_arap": -1.0},
+                {"refine.arap_radius": 0.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             make_config("our", overrides={**bad})
 

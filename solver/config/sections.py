@@ -140,12 +140,17 @@ class LossesSection(Section):
 
 
 class RefineSection(Section):
-    """The second stage (solver.refine): the grids as meshes with one shared metric."""
+    """The second stage (solver.refine): the grids as meshes with one shared rest shape."""
 
     steps: Int = knob(0, "steps of the refinement of the atlas's surface grids (atlas methods; "
                       "0: off)", ge=0, le=100_000)
-    alpha_metric: Float = knob(1e-3, "weight of the shared rest metric (robust)", ge=0, le=1e3)
-    alpha_smooth: Float = knob(1e-3, "weight of the smoothness of each frame's correction",
+    alpha_arap: Float = knob(1e-3, "weight of the rigidity of every frame's neighbourhoods "
+                             "against one shared rest shape (robust)", ge=0, le=1e3)
+    arap_radius: Float = knob(0.06, "radius of a vertex's rigidity neighbourhood, normalised "
+                              "units (the first frame's largest side is 1)", ge=1e-3, le=1.0)
+    alpha_metric: Float = knob(0.0, "weight of the shared rest metric (robust; edge lengths)",
+                               ge=0, le=1e3)
+    alpha_smooth: Float = knob(0.0, "weight of the smoothness of each frame's correction",
                                ge=0, le=1e3)
 
 

@@ -35,13 +35,17 @@ __all__ = ["refine_seconds_prior", "run_atlas"]
 OPTIMISING_SHARE = 0.95  # of the overall progress; the rest is sampling and writing
 REFINING_SHARE = 0.15  # of OPTIMISING_SHARE, when the run refines (solver.refine)
 # A prior for the refinement's time before it starts (for the ETA): seconds per
-# step and grid vertex of one frame, measured on one core of a 2-core Xeon.
+# step and grid vertex of one frame, measured on one core of a 2-core machine
+# with another run on the other: the fit and the metric, and the rigidity term.
 REFINE_SECONDS_PER_VERTEX_STEP = 1e-6
+ARAP_SECONDS_PER_VERTEX_STEP = 1.6e-6
 
 
 def refine_seconds_prior(config: SolverConfig, n_frames: int) -> float:
     """The refinement's expected seconds (0 when it is off), before it starts."""
-    return (REFINE_SECONDS_PER_VERTEX_STEP * config.refine.steps * n_frames
+    per_step = REFINE_SECONDS_PER_VERTEX_STEP \
+        + (ARAP_SECONDS_PER_VERTEX_STEP if config.refine.alpha_arap > 0 else 0.0)
+    return (per_step * config.refine.steps * n_frames
             * config.model.n_patches * config.outputs.mesh_resolution**2)
 
 
@@ -136,7 +140,9 @@ def run_atlas(
                             {f"refine_{k}": v for k, v in losses.items()}, eta)
 
         settings = RefineSettings(iterations=refining, alpha_metric=config.refine.alpha_metric,
-                                  alpha_smooth=config.refine.alpha_smooth)
+                                  alpha_smooth=config.refine.alpha_smooth,
+                                  alpha_arap=config.refine.alpha_arap,
+                                  arap_radius=config.refine.arap_radius)
         refined = refine_surface(grid, frames, patch_ok, scale, settings, seed=config.seed,
                                  on_log=on_refine_log, log_every=config.outputs.log_every,
                                  should_stop=should_stop)
