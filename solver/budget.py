@@ -47,10 +47,12 @@ ENCODER_COPIES = 1.5
 CHAMFER_COPIES = 1.5
 WEIGHT_COPIES = 18.0
 GRID_COPIES = 20.0  # the grid, its gradient, Adam's moments, refinement temporaries
-# The refinement's rigidity rings (12 a vertex): the ring vectors, their rotated
-# rest copies, residuals and gradients, as grid copies (walking_cat's peak RSS
-# rose from 685 to 1,084 MB with them).
+# The refinement's rigidity rings (12 a vertex) for the frames one backward pass
+# holds (solver.refine.ARAP_FRAME_CHUNK): the ring vectors, their rotated rest
+# copies, residuals and gradients, as copies of those frames' grids (all 35 of
+# walking_cat's at once raised its peak RSS from 685 to 1,084 MB).
 RING_COPIES = 170.0
+RING_FRAMES = 8
 EVAL_COPIES = 1.0
 DECODING_COPIES = 0.6  # a decoded chunk's hidden values alive at once (no grad)
 STEP_S_PER_GFLOP = 0.024  # seconds a step per 10^9 multiply-adds (2-core CPU, float32)
@@ -106,7 +108,8 @@ def estimate(config: SolverConfig, n_frames: int, points_per_frame: int) -> Budg
         vertices = config.model.n_patches * config.outputs.mesh_resolution**2
         parts["surface grids"] = int(n_frames * vertices * 3 * FLOAT * GRID_COPIES)
         if config.refine.steps and config.refine.alpha_arap > 0:
-            parts["refinement rings"] = int(n_frames * vertices * 3 * FLOAT * RING_COPIES)
+            parts["refinement rings"] = int(min(n_frames, RING_FRAMES) * vertices * 3 * FLOAT
+                                            * RING_COPIES)
         parts["scoring samples"] = int(n_frames * config.outputs.eval_points * 3 * FLOAT
                                        * EVAL_COPIES)
         parts["decoding"] = int(chunk * max(vertices, config.outputs.eval_points)

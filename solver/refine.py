@@ -118,6 +118,29 @@ def arap_rings(x0: np.ndarray, neighbours: int, radius: float, pool: int = 48,
     return np.arange(len(middle), dtype=np.int64), ring, weight
 
 
+ARAP_FRAME_CHUNK = 8  # frames of the rigidity term a backward pass holds at once
+
+
+def _rigidity(x: torch.Tensor, rest: torch.Tensor, centre: torch.Tensor, ring: torch.Tensor,
+              weight: torch.Tensor, rotations: torch.Tensor, refresh: bool) -> torch.Tensor:
+    """Squared residuals (C, N, k) of C frames' rings (x (C, K, R, R, 3)) against the
+    rest shape's (rest (N, 3)) after each ring's best rotation; with refresh, the
+    rotations (C, N, 3, 3), a view into the caller's, are recomputed first
+    (weighted Procrustes, no gradient)."""
+    flat = x.reshape(len(x), -1, 3)
+    e_t = flat[:, ring] - flat[:, centre, None]  # (C, N, k, 3)
+    e_rest = rest[ring] - rest[centre, None]  # (N, k, 3)
+    if refresh:
+        with torch.no_grad():
+            cov = torch.einsum("nki,tnkj->tnij", e_rest * weight[..., None], e_t)
+            u, _, vh = torch.linalg.svd(cov)
+            flip = torch.sign(torch.linalg.det(u @ vh))
+            u = torch.cat([u[..., :2], u[..., 2:] * flip[..., None, None]], dim=-1)
+            rotations.copy_((u @ vh).transpose(-1, -2))  # rest edges to frame t's
+    rotated = torch.einsum("tnij,nkj->tnki", rotations, e_rest)
+    return (e_t - rotated).pow(2).sum(-1)
+
+
 def _samples(x: torch.Tensor) -> torch.Tensor:
     """(T, K, R, R, 3) vertices -> (T, S, 3) surface samples: the vertices and the
     quad centres (S = K R^2 + K (R-1)^2)."""
@@ -203,7 +226,7 @@ def refine_surface(
             x0.numpy(), settings.arap_neighbours, radius, seed=seed))
         rest_shape = x0[n_frames // 2].reshape(-1, 3).clone().requires_grad_(True)
         variables.append(rest_shape)
-        rotations = torch.zeros(0)
+        rotations = torch.zeros((n_frames, len(centre), 3, 3))  # refreshed with the matches
     optimiser = torch.optim.Adam(variables, lr=settings.learning_rate)
     rng = np.random.default_rng(seed)
     c = settings.robust
@@ -241,28 +264,22 @@ def refine_surface(
         smooth = _laplacian(x - x0).pow(2).sum(-1).mean() / spacing2
         total = to_cloud + from_cloud + settings.alpha_metric * metric \
             + settings.alpha_smooth * smooth
-        if settings.alpha_arap > 0:
-            flat = x.reshape(n_frames, -1, 3)
-            e_t = flat[:, ring] - flat[:, centre, None]  # (T, N, k, 3)
-            e_rest = rest_shape[ring] - rest_shape[centre, None]  # (N, k, 3)
-            if it % settings.match_every == 0:
-                with torch.no_grad():
-                    cov = torch.einsum("nki,tnkj->tnij", e_rest * ring_w[..., None], e_t)
-                    u, _, vh = torch.linalg.svd(cov)
-                    flip = torch.sign(torch.linalg.det(u @ vh))
-                    u = torch.cat([u[..., :2], u[..., 2:] * flip[..., None, None]], dim=-1)
-                    rotations = (u @ vh).transpose(-1, -2)  # maps rest edges to frame t's
-            rotated = torch.einsum("tnij,nkj->tnki", rotations, e_rest)
-            r2 = (e_t - rotated).pow(2).sum(-1) / spacing2
-            ca = settings.arap_robust
-            arap = ((torch.sqrt(r2 + ca * ca) - ca) * ring_w).sum() \
-                / (ring_w.sum().clamp_min(1) * n_frames)
-            total = total + settings.alpha_arap * arap
-        else:
-            arap = torch.zeros(())
-
         optimiser.zero_grad(set_to_none=True)
         total.backward()
+        arap = torch.zeros(())
+        if settings.alpha_arap > 0:
+            # Frame by frame chunks, each with its own backward: the rings' tensors
+            # (frames x vertices x ring) never exist for all frames at once.
+            for lo in range(0, n_frames, ARAP_FRAME_CHUNK):
+                part = _rigidity(x[lo:lo + ARAP_FRAME_CHUNK], rest_shape, centre, ring, ring_w,
+                                 rotations[lo:lo + ARAP_FRAME_CHUNK],
+                                 it % settings.match_every == 0) / spacing2
+                part = (torch.sqrt(part + settings.arap_robust ** 2) - settings.arap_robust) \
+                    * ring_w
+                part = part.sum() / (ring_w.sum().clamp_min(1) * n_frames)
+                (settings.alpha_arap * part).backward()
+                arap = arap + part.detach()
+            total = total.detach() + settings.alpha_arap * arap
         optimiser.step()
         losses = {name: float(value.detach()) for name, value in (
             ("total", total), ("chamfer", to_cloud + from_cloud), ("metric", metric),
