@@ -39,10 +39,11 @@ def rotated(vertices: np.ndarray, max_degrees: float = 180.0) -> np.ndarray:
     return out
 
 
-def prepare(sequence: str, variant: str, frames: str | None, seed: int):
-    """Normalised GT vertices (T, V, 3) and the input point clouds."""
+def ground_truth(sequence: str, variant: str = "plain", frames: str | None = None,
+                 dtype: type = np.float32) -> tuple[np.ndarray, np.ndarray]:
+    """A sequence of ../shared/data: its vertices (T, V, 3) normalised as in
+    docs/evaluation.md, in dtype, turned for the rotated variant, and its faces."""
     from solver.evaluation import normalise_vertices
-    from solver.sequence import sample_mesh_sequence
 
     path = DATA / f"{sequence}.npz"
     if not path.exists():
@@ -52,9 +53,17 @@ def prepare(sequence: str, variant: str, frames: str | None, seed: int):
     if frames:
         lo, hi = (int(x) if x else None for x in frames.split(":"))
         vertices = vertices[lo:hi]
-    gt = normalise_vertices(vertices)
+    gt = normalise_vertices(vertices).astype(dtype)
     if variant == "rotated":
-        gt = rotated(gt).astype(np.float32)
+        gt = rotated(gt)
+    return gt, faces
+
+
+def prepare(sequence: str, variant: str, frames: str | None, seed: int):
+    """Normalised GT vertices (T, V, 3) and the input point clouds."""
+    from solver.sequence import sample_mesh_sequence
+
+    gt, faces = ground_truth(sequence, variant, frames)
     clouds = sample_mesh_sequence(gt, faces, 10_000, seed=seed)
     if variant == "noisy":
         rng = np.random.default_rng(seed + 7)

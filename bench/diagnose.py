@@ -26,9 +26,9 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.accuracy import DATA, rotated
+from bench.accuracy import ground_truth
 from solver.evaluation import GROSS_ERROR as GROSS
-from solver.evaluation import atlas_transfer, draw_pairs, normalise_vertices
+from solver.evaluation import atlas_transfer, draw_pairs
 from solver.evaluation import pck_auc as auc
 from solver.gltf import grid_mesh
 
@@ -45,11 +45,7 @@ def main() -> None:
                              "where along the progressive chain the frames stop agreeing")
     args = parser.parse_args()
 
-    with np.load(DATA / f"{args.sequence}.npz") as data:
-        gt = normalise_vertices(data["vertices"]).astype(np.float64)
-        faces = data["faces"]
-    if args.variant == "rotated":
-        gt = rotated(gt)
+    gt, faces = ground_truth(args.sequence, args.variant, dtype=np.float64)
     with np.load(args.output / "reconstruction.npz") as rec:
         predicted, patch = rec["points"].astype(np.float64), rec["patch"]
     pred_trees = [cKDTree(p) for p in predicted]

@@ -21,8 +21,8 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.accuracy import DATA, rotated
-from solver.evaluation import GROSS_ERROR, atlas_transfer, draw_pairs, normalise_vertices, pck_auc
+from bench.accuracy import ground_truth
+from solver.evaluation import GROSS_ERROR, atlas_transfer, draw_pairs, pck_auc
 from solver.quality import QualitySettings, assess
 
 
@@ -70,10 +70,7 @@ def main() -> None:
     overrides = {k: (int(v) if k == "seam_neighbours" else float(v))
                  for k, v in (s.split("=", 1) for s in args.set)}
     settings = QualitySettings(**overrides)
-    with np.load(DATA / f"{args.sequence}.npz") as data:
-        gt = normalise_vertices(data["vertices"]).astype(np.float64)
-    if args.variant == "rotated":
-        gt = rotated(gt)
+    gt, _ = ground_truth(args.sequence, args.variant, dtype=np.float64)
     scores, labels = [], []
     print(f"{'run':<24}{'AUC':>7}{'gross %':>9}{'verdict':>9}{'worst':>7}  "
           f"frames flagged / frames with > 1% gross against the middle frame")

@@ -23,13 +23,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.accuracy import DATA, rotated
+from bench.accuracy import ground_truth
 from solver.correspondence import sample_frames
 from solver.evaluation import (
     atlas_transfer,
     draw_pairs,
     evaluate_atlas,
-    normalise_vertices,
     pck_auc,
 )
 from solver.refine import RefineSettings, refine_surface
@@ -67,10 +66,7 @@ def main() -> None:
     overrides = {k: kinds[k](v) for k, v in (kv.split("=", 1) for kv in args.set)}
     settings = RefineSettings(**overrides)
 
-    with np.load(DATA / f"{args.sequence}.npz") as data:
-        gt = normalise_vertices(data["vertices"])
-    if args.variant == "rotated":
-        gt = rotated(gt)
+    gt, _ = ground_truth(args.sequence, args.variant)
     report = json.loads((args.output / "report.json").read_text())
     unrefined = args.output / "surface_unrefined.npz"
     with np.load(unrefined if unrefined.exists() else args.output / "surface.npz") as s:

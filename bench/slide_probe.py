@@ -34,33 +34,24 @@ from pykdtree.kdtree import KDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.accuracy import DATA, rotated
+from bench.accuracy import ground_truth
 from bench.refine_probe import gap_auc
 from solver.correspondence import sample_frames
-from solver.evaluation import evaluate_atlas, normalise_vertices
+from solver.evaluation import evaluate_atlas
 from solver.refine import grid_edges
 
 
-def to_material(points: np.ndarray, gt: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(T, N, 3) points -> (T, N, 3) the frame-0 positions of their closest
-    points on each frame's ground-truth mesh (gt (T, V, 3))."""
+def carry(points: np.ndarray, source: np.ndarray, target: np.ndarray,
+          faces: np.ndarray) -> np.ndarray:
+    """(T, N, 3) points -> (T, N, 3): each frame's points projected onto the mesh
+    source[t] (closest point, face and barycentric coordinates) and placed at the
+    same face and barycentric coordinates of target[t] (both (T, V, 3))."""
     out = np.empty_like(points)
     for t in range(len(points)):
-        mesh = trimesh.Trimesh(gt[t], faces, process=False)
+        mesh = trimesh.Trimesh(source[t], faces, process=False)
         closest, _, tri = trimesh.proximity.closest_point(mesh, points[t])
-        bary = trimesh.triangles.points_to_barycentric(gt[t][faces[tri]], closest)
-        out[t] = np.einsum("nk,nkd->nd", bary, gt[0][faces[tri]])
-    return out
-
-
-def from_material(material: np.ndarray, gt: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(T, N, 3) frame-0 material points -> (T, N, 3) where they are in frame t."""
-    first = trimesh.Trimesh(gt[0], faces, process=False)
-    out = np.empty_like(material)
-    for t in range(len(material)):
-        closest, _, tri = trimesh.proximity.closest_point(first, material[t])
-        bary = trimesh.triangles.points_to_barycentric(gt[0][faces[tri]], closest)
-        out[t] = np.einsum("nk,nkd->nd", bary, gt[t][faces[tri]])
+        bary = trimesh.triangles.points_to_barycentric(source[t][faces[tri]], closest)
+        out[t] = np.einsum("nk,nkd->nd", bary, target[t][faces[tri]])
     return out
 
 
@@ -105,11 +96,7 @@ def main() -> None:
     parser.add_argument("--radius", type=float, default=0.06)
     args = parser.parse_args()
 
-    with np.load(DATA / f"{args.sequence}.npz") as data:
-        gt = normalise_vertices(data["vertices"]).astype(np.float64)
-        faces = data["faces"]
-    if args.variant == "rotated":
-        gt = rotated(gt)
+    gt, faces = ground_truth(args.sequence, args.variant, dtype=np.float64)
     with np.load(args.output / "reconstruction.npz") as rec:
         uv, patch = rec["uv"], rec["patch"]
     with np.load(args.output / args.surface) as surface:
@@ -117,10 +104,11 @@ def main() -> None:
     n_frames, n_kept, resolution = len(grid), int(patch_ok.sum()), grid.shape[2]
     vertices = grid[:, patch_ok].reshape(n_frames, -1, 3)
 
-    material = to_material(vertices, gt, faces)
-    on_surface = from_material(material, gt, faces)
+    first = np.broadcast_to(gt[0], gt.shape)
+    material = carry(vertices, gt, first, faces)  # the material points, in frame 0
+    on_surface = carry(material, first, gt, faces)
     held = np.repeat(material.mean(axis=0, keepdims=True), n_frames, axis=0)
-    oracle = from_material(held, gt, faces)
+    oracle = carry(held, first, gt, faces)
     slide = np.linalg.norm(material - held, axis=-1)
     print(f"{args.output} {args.surface}: material slide from its mean over frames "
           f"x1e3: mean {slide.mean() * 1e3:.2f}, 90th percentile "

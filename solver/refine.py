@@ -219,7 +219,7 @@ def refine_surface(
         rest0 = rest0.clamp_min(1e-3 * float(rest0.mean()))  # near-degenerate edges
         spacing2 = float(start_lengths.mean())  # h^2
     log_rest = torch.zeros_like(rest0, requires_grad=True)
-    variables = [x, log_rest]
+    variables = [x, log_rest] if settings.alpha_metric > 0 else [x]
     if settings.alpha_arap > 0:
         radius = max(settings.arap_radius, 2.0 * spacing2**0.5)  # a coarse grid's rings
         centre, ring, ring_w = (torch.from_numpy(a) for a in arap_rings(
@@ -259,15 +259,18 @@ def refine_surface(
         from_cloud = torch.stack([
             (samples[k, cloud_match[k]] - cloud_pick[k]).pow(2).sum(-1).mean()
             for k in range(n_frames)]).mean()
-        residual = squared_lengths(x) / rest0 - torch.exp(log_rest)
-        metric = (torch.sqrt(residual.pow(2) + c * c) - c).mean()
-        smooth = _laplacian(x - x0).pow(2).sum(-1).mean() / spacing2
-        total = to_cloud + from_cloud + settings.alpha_metric * metric \
-            + settings.alpha_smooth * smooth
+        terms = {"chamfer": to_cloud + from_cloud}
+        if settings.alpha_metric > 0:
+            residual = squared_lengths(x) / rest0 - torch.exp(log_rest)
+            terms["metric"] = (torch.sqrt(residual.pow(2) + c * c) - c).mean()
+        if settings.alpha_smooth > 0:
+            terms["smooth"] = _laplacian(x - x0).pow(2).sum(-1).mean() / spacing2
+        total = terms["chamfer"] + settings.alpha_metric * terms.get("metric", 0.0) \
+            + settings.alpha_smooth * terms.get("smooth", 0.0)
         optimiser.zero_grad(set_to_none=True)
         total.backward()
-        arap = torch.zeros(())
         if settings.alpha_arap > 0:
+            arap = torch.zeros(())
             # Frame by frame chunks, each with its own backward: the rings' tensors
             # (frames x vertices x ring) never exist for all frames at once.
             for lo in range(0, n_frames, ARAP_FRAME_CHUNK):
@@ -279,11 +282,11 @@ def refine_surface(
                 part = part.sum() / (ring_w.sum().clamp_min(1) * n_frames)
                 (settings.alpha_arap * part).backward()
                 arap = arap + part.detach()
+            terms["arap"] = arap
             total = total.detach() + settings.alpha_arap * arap
         optimiser.step()
-        losses = {name: float(value.detach()) for name, value in (
-            ("total", total), ("chamfer", to_cloud + from_cloud), ("metric", metric),
-            ("smooth", smooth), ("arap", arap))}
+        losses = {"total": float(total.detach()),
+                  **{name: float(value.detach()) for name, value in terms.items()}}
         for key, value in losses.items():
             sums[key] = sums.get(key, 0.0) + value
         count += 1
