@@ -3,11 +3,18 @@
 Reads a folder kept by `bench/accuracy.py --keep` (its surface.npz, input.npz,
 reconstruction.npz and report.json), runs `solver.refine.refine_surface` on
 the unrefined grid (surface_unrefined.npz where the run refined, else
-surface.npz) and prints the docs/evaluation.md scores of the atlas's own sample,
-the unrefined grid and the refined grid at the same (patch, u, v).
+surface.npz) and prints the docs/evaluation.md scores of the run's own result
+(reconstruction.npz: refined where the run refined), the starting grid and the
+refined grid at the same (patch, u, v).
+
+With `--start oracle` the refinement starts from the ground truth instead: each
+grid vertex held at its mean material point over the frames (bench/slide_probe.py),
+so the table says whether the energy keeps a slide-free surface where it is
+(how far its minimum lies from the truth) or pulls it away.
 
     python bench/accuracy.py walking_cat --keep /tmp/rec
-    python bench/refine_probe.py /tmp/rec walking_cat --set schedule.iterations=400
+    python bench/refine_probe.py /tmp/rec walking_cat --set iterations=600
+    python bench/refine_probe.py /tmp/rec walking_cat --start oracle
 """
 
 from __future__ import annotations
@@ -49,6 +56,22 @@ def gap_auc(points: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
     return tuple(pck_auc(np.concatenate(v)) if v else float("nan") for v in bins.values())
 
 
+def slide_free(grid: np.ndarray, patch_ok: np.ndarray, gt: np.ndarray,
+               faces: np.ndarray) -> np.ndarray:
+    """(T, P, R, R, 3) grid -> the same grid with every kept vertex moved onto the
+    ground truth (gt (T, V, 3), faces (F, 3)) at its mean material point over
+    the frames: no fit error and no slide."""
+    from bench.slide_probe import carry
+
+    vertices = grid[:, patch_ok].astype(np.float64).reshape(len(grid), -1, 3)
+    first = np.broadcast_to(gt[0], gt.shape)
+    material = carry(vertices, gt, first, faces).mean(axis=0, keepdims=True)
+    held = carry(np.repeat(material, len(grid), axis=0), first, gt, faces)
+    out = grid.copy()
+    out[:, patch_ok] = held.reshape(grid[:, patch_ok].shape).astype(grid.dtype)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawTextHelpFormatter)
@@ -57,6 +80,8 @@ def main() -> None:
     parser.add_argument("--variant", default="plain", choices=["plain", "rotated", "noisy"])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a RefineSettings field (repeatable)")
+    parser.add_argument("--start", default="atlas", choices=["atlas", "oracle"],
+                        help="refine the run's unrefined grid, or the slide-free truth")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     import torch
@@ -66,7 +91,7 @@ def main() -> None:
     overrides = {k: kinds[k](v) for k, v in (kv.split("=", 1) for kv in args.set)}
     settings = RefineSettings(**overrides)
 
-    gt, _ = ground_truth(args.sequence, args.variant)
+    gt, faces = ground_truth(args.sequence, args.variant)
     report = json.loads((args.output / "report.json").read_text())
     unrefined = args.output / "surface_unrefined.npz"
     with np.load(unrefined if unrefined.exists() else args.output / "surface.npz") as s:
@@ -74,7 +99,9 @@ def main() -> None:
     with np.load(args.output / "input.npz") as d:
         clouds = [d[f"points_{k}"] for k in range(len(d.files))]
     with np.load(args.output / "reconstruction.npz") as rec:
-        atlas_points, uv, patch = rec["points"], rec["uv"], rec["patch"]
+        kept_points, uv, patch = rec["points"], rec["uv"], rec["patch"]
+    if args.start == "oracle":
+        grid = slide_free(grid, patch_ok, gt.astype(np.float64), faces)
 
     started = time.monotonic()
     result = refine_surface(grid, clouds, patch_ok, report["normalisation"]["scale"], settings,
@@ -84,7 +111,7 @@ def main() -> None:
                                     f"{k}={v:.3e}" for k, v in losses.items()),
                                 file=sys.stderr))
     wall = time.monotonic() - started
-    rows = [("atlas", atlas_points), ("grid", sample_frames(grid, patch, uv)),
+    rows = [("kept", kept_points), (args.start, sample_frames(grid, patch, uv)),
             ("refined", sample_frames(result.grid, patch, uv))]
     print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
           f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   {settings}")

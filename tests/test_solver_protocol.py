@@ -251,3 +251,17 @@ def test_a_flat_configuration_stored_by_an_earlier_version_is_read() -> None:
     assert (config.schedule.iterations, config.model.n_patches, config.refine.steps) == (30, 4, 0)
     assert not config.progressive.enabled
     assert SolverConfig.from_dict(config.to_dict()) == config
+
+
+def test_a_configuration_stored_before_the_rigidity_term_refines_as_it_did() -> None:
+    """A job or checkpoint stored when the refinement had a shared metric and no
+    rigidity term runs that refinement, not both terms at once."""
+    flat = {"method": "our", "preset": "fast", "refine_alpha_metric": 1e-3,
+            "refine_alpha_smooth": 1e-3, "n_patches": 4}
+    sectioned = make_config("our", "fast", {"refine.alpha_metric": 1e-3}).to_dict()
+    del sectioned["refine"]["alpha_arap"], sectioned["refine"]["arap_radius"]
+    for stored in (flat, sectioned):
+        config = SolverConfig.from_dict(stored)
+        assert (config.refine.alpha_metric, config.refine.alpha_arap) == (1e-3, 0.0)
+    today = make_config("our", "fast")
+    assert today.refine.alpha_arap > 0 and SolverConfig.from_dict(today.to_dict()) == today

@@ -131,9 +131,10 @@ class SolverConfig(BaseModel):
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SolverConfig:
         """Inverse of `to_dict`; also reads the flat layout stored before sections."""
-        data = dict(data)
-        if legacy.is_flat(data):
-            data = legacy.nest(data)
+        data = _flatten(legacy.nest(data) if legacy.is_flat(data) else data)
+        if any(path.startswith("refine.") for path in data) and "refine.alpha_arap" not in data:
+            # stored before the refinement had its rigidity term: run what was resolved
+            data["refine.alpha_arap"] = 0.0
         method, preset = data.pop("method", "our"), data.pop("preset", "fast")
         return make_config(method, preset, data)
 
