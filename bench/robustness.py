@@ -7,9 +7,11 @@ says poor, recovery: the pipeline's next attempts (solver.pipelines.attempts.att
 the same seeds `run_reconstruction` trains with recovery_attempts > 0), the
 best by the report kept. Rows are printed before and after recovery, then a
 summary: min / median / mean AUC, broken runs (> 1% gross), runs flagged,
-flagged and broken. A run is trained with recovery_attempts=0 so that the
-table can show both sides without training the first attempt twice; what
-it keeps is what the pipeline keeps.
+flagged and broken. The column "atlas" is the first attempt's AUC before
+refinement (its surface_unrefined.npz), the other columns the result's. A
+run is trained with recovery_attempts=0 so that the table can show both
+sides without training the first attempt twice; what it keeps is what the
+pipeline keeps.
 
     python bench/robustness.py walking_cat --seeds 8 --threads 1 --parallel 2 --keep /tmp/rob
     python bench/robustness.py walking_cat --variant rotated --seeds 4
@@ -63,14 +65,24 @@ def judge(folder: Path, settings: QualitySettings) -> tuple[str, float]:
 
 
 def score(folder: Path, gt: np.ndarray) -> dict:
+    """The run's result scored (refined where the run refined), and its trained
+    atlas before refinement as "atlas_sL2" / "atlas_AUC" (nan where it did not refine)."""
     from bench.quality_probe import protocol_errors
+    from solver.correspondence import sample_frames
 
     with np.load(folder / "reconstruction.npz") as rec:
-        points = rec["points"].astype(np.float64)
+        points, patch, uv = rec["points"].astype(np.float64), rec["patch"], rec["uv"]
     err = protocol_errors(points, gt)
+    atlas = np.full(1, np.nan)
+    unrefined = folder / "surface_unrefined.npz"
+    if unrefined.exists():
+        with np.load(unrefined) as s:
+            atlas = protocol_errors(sample_frames(s["grid"], patch, uv).astype(np.float64), gt)
     report = json.loads((folder / "report.json").read_text())
     return {"sL2": float(err.mean() * 1e3), "AUC": pck_auc(err),
-            "gross": float((err > GROSS_ERROR).mean()), "wall_s": report["wall_s"]}
+            "gross": float((err > GROSS_ERROR).mean()), "wall_s": report["wall_s"],
+            "atlas_sL2": float(atlas.mean() * 1e3),
+            "atlas_AUC": pck_auc(atlas) if unrefined.exists() else float("nan")}
 
 
 def train(args: argparse.Namespace, seed: int, attempt: int) -> Path:
@@ -125,7 +137,8 @@ def main() -> None:
 
     rows = []
     print(f"{args.sequence} {args.variant}, preset {args.preset}, recovery_attempts {attempts}")
-    head = (f"{'seed':>4} | {'sL2':>6} {'AUC':>6} {'gross%':>6} {'verdict':>7} {'strain':>6}"
+    head = (f"{'seed':>4} | {'atlas':>6} {'sL2':>6} {'AUC':>6} {'gross%':>6} {'verdict':>7}"
+            f" {'strain':>6}"
             f" | {'tries':>5} {'sL2':>6} {'AUC':>6} {'gross%':>6} {'verdict':>7} | {'wall s':>6}")
     print(head)
     print("-" * len(head))
@@ -138,15 +151,18 @@ def main() -> None:
                                               "strain": tried[0][2]},
                      "after": {**after, "verdict": best[1], "strain": best[2]},
                      "attempts": len(tried), "wall_s": wall})
-        print(f"{seed:>4} | {before['sL2']:6.2f} {before['AUC']:6.2f} {before['gross'] * 100:6.2f}"
+        print(f"{seed:>4} | {before['atlas_AUC']:6.2f} {before['sL2']:6.2f} {before['AUC']:6.2f}"
+              f" {before['gross'] * 100:6.2f}"
               f" {tried[0][1]:>7} {tried[0][2]:6.3f} | {len(tried):>5} {after['sL2']:6.2f}"
               f" {after['AUC']:6.2f} {after['gross'] * 100:6.2f} {best[1]:>7} | {wall:6.0f}")
     for side in ("before", "after"):
         auc = np.array([r[side]["AUC"] for r in rows])
         broken = np.array([r[side]["gross"] > BROKEN for r in rows])
         flagged = np.array([r[side]["verdict"] == "poor" for r in rows])
+        atlas = np.array([r[side]["atlas_AUC"] for r in rows])
         print(f"{side:>6}: AUC min {auc.min():.2f} median {np.median(auc):.2f} mean "
-              f"{auc.mean():.2f}; broken {broken.sum()} of {len(rows)}; flagged poor "
+              f"{auc.mean():.2f} (atlas mean {atlas.mean():.2f}); broken {broken.sum()} of "
+              f"{len(rows)}; flagged poor "
               f"{flagged.sum()}; flagged and broken {(flagged & broken).sum()}; flagged, "
               f"not broken {(flagged & ~broken).sum()}")
     out = args.keep / f"{args.sequence}-{args.variant}.json"
