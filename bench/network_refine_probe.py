@@ -28,9 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.accuracy import ground_truth
-from bench.refine_probe import gap_auc
+from bench.refine_probe import print_scores
 from solver.correspondence import sample_frames
-from solver.evaluation import evaluate_atlas
 
 
 def main() -> None:
@@ -180,12 +179,7 @@ def main() -> None:
     if args.then_refine:
         refined = refine_surface(network, clouds, patch_ok, scale, settings, seed=report["seed"])
         rows.append(("+refined", sample_frames(refined.grid, patch, uv)))
-    print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
-          f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   steps {args.steps} lr {args.lr}")
-    for name, points in rows:
-        s = evaluate_atlas(points, gt)
-        gaps = " ".join(f"{g:6.2f}" for g in gap_auc(points, gt))
-        print(f"{name:<10}{s.sL2:8.2f}{s.rank:7.2f}{s.AUC:8.2f}{s.CD:7.3f}  {gaps}")
+    print_scores(rows, gt, f"steps {args.steps} lr {args.lr}")
     print(f"network refinement {wall:.1f} s")
 
 

@@ -56,6 +56,17 @@ def gap_auc(points: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
     return tuple(pck_auc(np.concatenate(v)) if v else float("nan") for v in bins.values())
 
 
+def print_scores(rows: list[tuple[str, np.ndarray]], gt: np.ndarray, title: str) -> None:
+    """One line of protocol scores (sL2, rank, AUC, CD, AUC by frame gap) per
+    (name, points (T, N, 3)) against gt (T, V, 3)."""
+    print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
+          f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   {title}")
+    for name, points in rows:
+        s = evaluate_atlas(points, gt)
+        gaps = " ".join(f"{g:6.2f}" for g in gap_auc(points, gt))
+        print(f"{name:<10}{s.sL2:8.2f}{s.rank:7.2f}{s.AUC:8.2f}{s.CD:7.3f}  {gaps}")
+
+
 def slide_free(grid: np.ndarray, patch_ok: np.ndarray, gt: np.ndarray,
                faces: np.ndarray) -> np.ndarray:
     """(T, P, R, R, 3) grid -> the same grid with every kept vertex moved onto the
@@ -113,12 +124,7 @@ def main() -> None:
     wall = time.monotonic() - started
     rows = [("kept", kept_points), (args.start, sample_frames(grid, patch, uv)),
             ("refined", sample_frames(result.grid, patch, uv))]
-    print(f"{'sample':<10}{'sL2':>8}{'rank':>7}{'AUC':>8}{'CD':>7}"
-          f"{'gap<=5':>8}{'6-15':>7}{'>15':>7}   {settings}")
-    for name, points in rows:
-        s = evaluate_atlas(points, gt)
-        gaps = " ".join(f"{g:6.2f}" for g in gap_auc(points, gt))
-        print(f"{name:<10}{s.sL2:8.2f}{s.rank:7.2f}{s.AUC:8.2f}{s.CD:7.3f}  {gaps}")
+    print_scores(rows, gt, str(settings))
     print(f"refinement {wall:.1f} s")
 
 
