@@ -164,8 +164,10 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
         from solver.config import make_config
         from solver.optimize import resolve_device
 
-        config = make_config("cc", overrides={"seed": args.seed,
-                                              "schedule.iterations": args.cc_iterations})
+        overrides = {"seed": args.seed}
+        if args.cc_iterations is not None:
+            overrides["schedule.iterations"] = args.cc_iterations
+        config = make_config("cc", overrides=overrides)
         trainer = CCTrainer(clouds, config, resolve_device(args.device))
         trainer.run()
         match = trainer.match
@@ -177,10 +179,19 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
     return evaluate_matches(match, gt, n_pairs=args.pairs, seed=args.seed).as_dict()
 
 
+def cc_steps(args) -> int:
+    """CC's steps: --cc-iterations, else the method's default."""
+    from solver.config import make_config
+
+    if args.cc_iterations is not None:
+        return args.cc_iterations
+    return make_config("cc").schedule.iterations
+
+
 def label(method: str, args) -> str:
     return {"our": f"our ({args.preset})", "atlasnet": f"AtlasNet ({args.preset})",
             "dsr": f"DSR ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
-            "cc": f"CC {args.cc_iterations} it", "cpd": "CPD (rustcpd)",
+            "cc": f"CC {cc_steps(args)} it", "cpd": "CPD (rustcpd)",
             "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
             "identity": "identity (no motion)"}[method]
 
@@ -241,7 +252,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nricp-strategy", default="direct",
                         choices=["direct", "propagate-nn", "propagate-hungarian",
                                  "propagate-deform"])
-    parser.add_argument("--cc-iterations", type=int, default=3000)
+    parser.add_argument("--cc-iterations", type=int, help="CC's steps (default: the method's)")
     parser.add_argument("--device", default="auto", help="device of CC (cpu, cuda, auto)")
     parser.add_argument("--json", help="also write the rows to this JSON file")
     args = parser.parse_args(argv)

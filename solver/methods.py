@@ -64,8 +64,11 @@ METHODS: dict[str, Method] = {m.name: m for m in (
                "model.code_size": (256, "the deformation network's sizes"),
                "model.decoder_widths": ((256, 256, 128), "the deformation network's sizes"),
                "schedule.learning_rate": (1e-3, "Adam's default"),
-               "schedule.iterations": (3000, "as long as the fast preset's run on a CPU"),
+               "schedule.iterations": (6000, "about as long as the fast preset's run on a CPU; AUC "
+                                         "still rising there (docs/results.md)"),
                "sampling.pairs_per_step": (4, "triplets of frames a step"),
+               "cc.window": (3, "triplets of nearby frames, far pairs chained: on walking_cat "
+                                "AUC 94.2 at 3,000 steps, against 81.0 for any triplet"),
            }),
 )}
 

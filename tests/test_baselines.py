@@ -9,7 +9,14 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from solver.baselines.cc import CCTrainer, DeformationNet, cc_losses, chain, random_triplets
+from solver.baselines.cc import (
+    CCTrainer,
+    DeformationNet,
+    cc_losses,
+    chain,
+    fourier_features,
+    random_triplets,
+)
 from solver.baselines.nricp import KnnGraph, NricpMatcher, NricpParams, register, rigid_icp
 from solver.config import make_config
 from solver.evaluation import evaluate_matches, normalise_vertices
@@ -122,6 +129,45 @@ def test_deformation_net_starts_as_identity_and_losses_vanish_on_identical_frame
     assert float(cc_losses(net, x, frames, 1.0)["chamfer"].detach()) > 1e-3
 
 
+def test_fourier_features_keep_the_point_and_add_sin_and_cos():
+    points = torch.tensor([[0.0, 0.0, 0.0], [0.25, 0.5, -0.5]])
+    frequencies = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    out = fourier_features(points, frequencies)
+    assert out.shape == (2, 7) and torch.equal(out[:, :3], points)
+    assert torch.allclose(out[1, 3:], torch.tensor([1.0, 0.0, 0.0, -1.0]), atol=1e-6)
+    assert torch.allclose(out[0, 3:], torch.tensor([0.0, 0.0, 1.0, 1.0]))
+    with pytest.raises(ValueError, match="frequencies"):
+        fourier_features(points, frequencies.T)
+
+
+def _fit_opposite_halves(n_fourier: int) -> float:
+    """RMS error of the method's deformation network after 200 Adam steps fitting
+    a motion whose halves go opposite ways (+-0.05 along x either side of y = 0),
+    with codes the size of the method's (2 x 256)."""
+    torch.manual_seed(0)
+    net = DeformationNet(256, (32, 64), (256, 256, 128), n_fourier=n_fourier, fourier_scale=1.5)
+    points = torch.rand(1, 500, 3) - 0.5
+    codes = torch.randn(2, 256) * 0.1
+    wanted = torch.zeros_like(points)
+    wanted[..., 0] = torch.where(points[..., 1] > 0, 0.05, -0.05)
+    optimiser = torch.optim.Adam(net.decoder.parameters(), lr=1e-3)
+    for _ in range(200):
+        error = (net(points, codes[:1], codes[1:]) - points - wanted).pow(2).sum(-1).mean()
+        optimiser.zero_grad()
+        error.backward()
+        optimiser.step()
+    return float(error.detach()) ** 0.5
+
+
+def test_fourier_features_let_the_field_differ_between_parts():
+    """Given only its 3 coordinates beside 512 code entries, the point barely
+    moves the first layer, and the field cannot tell a leg from the body: the
+    reason CC stayed at the identity on walking_cat."""
+    with_features, coordinates_only = _fit_opposite_halves(64), _fit_opposite_halves(0)
+    assert with_features < 0.002, with_features  # 2e-5 here
+    assert coordinates_only > 0.004, coordinates_only  # 7e-3
+
+
 def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
     return float((cKDTree(q).query(p)[0] ** 2).mean() + (cKDTree(p).query(q)[0] ** 2).mean())
 
@@ -171,6 +217,23 @@ def test_motion_fit_tells_tracks_that_follow_from_points_that_stay(walker):
         motion_fit(gt[:2], 0, frames)
 
 
+def test_motion_fit_tells_tracks_that_follow_from_points_moved_onto_the_surface(walker):
+    """Still points moved to their nearest point of each frame fit every frame
+    (ratio 0) and still give the identity's correspondences: not learned."""
+    gt, _ = walker
+    frames = [g.astype(np.float64) for g in gt]
+    followed = motion_fit(gt, 2, frames)
+    assert followed["snapped"] is not None and followed["snapped"] < 0.5, followed
+    snapped_tracks = np.stack([f[cKDTree(f).query(gt[2])[1]] for f in frames])
+    snapped = motion_fit(snapped_tracks, 2, frames)
+    assert snapped["ratio"] == pytest.approx(0.0, abs=1e-9) and snapped["snapped"] == 1.0
+    assert not snapped["learned"]
+    report = QualityReport("good", ["fine"], 0.0, [], [], [], {})
+    judge_motion(report, snapped)
+    assert report.verdict == "poor"
+    assert report.reasons[0].startswith("100% of the points that moved land where")
+
+
 @pytest.mark.parametrize("method", ["nricp", "cc"])
 def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     _, clouds = walker
@@ -199,7 +262,7 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["reference_frame"] == 2 and saved["config"]["method"] == method
     motion = saved["quality"]["motion"]
-    assert set(motion) == {"fit", "still_fit", "ratio", "learned"}
+    assert set(motion) == {"fit", "still_fit", "ratio", "snapped", "learned"}
     if method == "nricp":  # it follows the walker's motion; 20 steps of cc need not
         assert motion["learned"], motion  # ratio 0.65 here; identity-like runs give ~1
 

@@ -3,13 +3,20 @@ Cycle-Consistent Deformation for Shape Matching", SGP 2019).
 
 A network deforms the points of one frame towards another: a PointNet encodes
 each frame into a code, and an MLP maps (point, source code, target code) to a
-displacement. It is trained on the sequence's own frames, over random frame
-triplets (A, B, C), with
+displacement. The point enters through random Fourier features (Tancik et al.,
+NeurIPS 2020): given as its 3 coordinates beside 512 code entries, it moved
+the first layer's units too little for the field to differ between a leg and
+the body, and the network learned one motion for the whole frame.
+
+It is trained on the sequence's own frames, over random frame triplets
+(A, B, C), with
 - Chamfer: each leg A->B, B->C, C->A of the cycle lands on its target frame;
 - cycle consistency: A->B->C->A and A->B->A bring every point back to where
   it started (squared distance).
 Correspondence A->B: deform A's points with the (A, B) codes and take the
-nearest points of B (the protocol snaps to B's vertices).
+nearest points of B (the protocol snaps to B's vertices). With cc.window set
+(3 in the method's defaults), triplets are drawn within that many frames and
+a far pair is chained through the frames between.
 
 Lengths are in normalised units (frame 0's largest bounding-box side is 1).
 Runs on CPU or CUDA (`device`).
@@ -37,20 +44,35 @@ from solver.optimize import Cancelled
 OFFSET_STD = 0.1
 
 
+def fourier_features(points: torch.Tensor, frequencies: torch.Tensor) -> torch.Tensor:
+    """points (..., 3), frequencies (3, F) in cycles per unit length ->
+    (..., 3 + 2F): the points, then sin and cos of 2 pi points @ frequencies."""
+    if points.shape[-1] != 3 or frequencies.ndim != 2 or frequencies.shape[0] != 3:
+        raise ValueError(f"need points (..., 3) and frequencies (3, F), got "
+                         f"{tuple(points.shape)} and {tuple(frequencies.shape)}")
+    phase = 2 * torch.pi * points @ frequencies
+    return torch.cat([points, torch.sin(phase), torch.cos(phase)], dim=-1)
+
+
 class DeformationNet(nn.Module):
     """forward(points (B, N, 3), source (B, C), target (B, C)) -> (B, N, 3).
 
     `frame_codes(clouds (B, N, 3), frames (B,))` gives the codes: PointNet's, plus
-    a learned offset per frame when n_frames > 0 (see CCTrainer).
+    a learned offset per frame when n_frames > 0 (see CCTrainer). With
+    n_fourier > 0 the decoder sees each point's Fourier features
+    (`fourier_features`, frequencies drawn normal with std fourier_scale cycles
+    per unit length, fixed); with 0, its coordinates only.
     """
 
     def __init__(self, code_size: int, encoder_widths: tuple[int, ...],
-                 decoder_widths: tuple[int, ...], n_frames: int = 0) -> None:
+                 decoder_widths: tuple[int, ...], n_frames: int = 0, n_fourier: int = 0,
+                 fourier_scale: float = 1.0) -> None:
         super().__init__()
         self.encoder = PointNetEncoder(encoder_widths, code_size)
         self.frame_offsets = nn.Parameter(torch.randn(n_frames, code_size) * OFFSET_STD)
+        self.register_buffer("frequencies", torch.randn(3, n_fourier) * fourier_scale)
         layers: list[nn.Module] = []
-        last = 3 + 2 * code_size
+        last = 3 + 2 * n_fourier + 2 * code_size
         for width in decoder_widths:
             layers += [nn.Linear(last, width), nn.ReLU()]
             last = width
@@ -70,7 +92,9 @@ class DeformationNet(nn.Module):
                 target: torch.Tensor) -> torch.Tensor:
         n = points.shape[1]
         codes = torch.cat([source, target], dim=1).unsqueeze(1).expand(-1, n, -1)
-        return points + self.decoder(torch.cat([points, codes], dim=2))
+        where = (fourier_features(points, self.frequencies) if self.frequencies.shape[1]
+                 else points)
+        return points + self.decoder(torch.cat([where, codes], dim=2))
 
 
 def random_triplets(n_frames: int, count: int, rng: np.random.Generator,
@@ -138,7 +162,9 @@ class CCTrainer:
         self.rng = np.random.default_rng(config.seed)
         model = config.model
         self.net = DeformationNet(model.code_size, model.encoder_widths, model.decoder_widths,
-                                  n_frames=len(frames) if model.frame_offsets else 0).to(device)
+                                  n_frames=len(frames) if model.frame_offsets else 0,
+                                  n_fourier=config.cc.fourier_features,
+                                  fourier_scale=config.cc.fourier_scale).to(device)
         self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.schedule.learning_rate)
         self.neighbours = FrameNeighbours(self.frames) if config.sampling.dense_nearest else None
         self.iteration = 0

@@ -191,6 +191,10 @@ class CcSection(Section):
                               le=1e6)
     window: Int = knob(0, "triplets within this many frames, far pairs chained (0: any "
                        "triplet)", ge=0, le=100_000)
+    fourier_features: Int = knob(64, "random Fourier features of each point the deformation "
+                                 "network sees (0: its coordinates only)", ge=0, le=1024)
+    fourier_scale: Float = knob(1.5, "standard deviation of their frequencies, cycles per "
+                                "normalised unit (frame 0's largest side)", gt=0, le=1000)
 
 
 class InputSection(Section):
