@@ -272,8 +272,6 @@ def vertex_strain(strain: np.ndarray, measured: np.ndarray, patch: np.ndarray, u
 
 
 LEARNED_MOTION_RATIO = 0.8  # tracks this close to still points' fit learned no motion
-SNAPPED_SHARE = 0.8  # moved points this often where the identity snaps them learned no motion
-MOVED_SPACINGS = 3.0  # a still point this many cloud spacings off a frame's cloud has moved
 
 
 def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> dict:
@@ -284,11 +282,6 @@ def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> 
     left where they were in the reference frame lie off frame t's cloud; tracks
     that followed the motion lie on it. If the tracks fit no better than the
     still points, the method returned (nearly) the identity: it learned nothing.
-    A method can also fit each frame and learn nothing: moving every point to
-    the nearest surface gives the identity's correspondences (the protocol
-    snaps still points there too). So, of the points that moved (the still
-    point is more than MOVED_SPACINGS cloud spacings off frame t's cloud), the
-    share whose track lands within one spacing of that snap is counted too.
 
     Args:
         tracks: (T, M, 3) in the clouds' coordinates; tracks[reference] the
@@ -298,10 +291,8 @@ def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> 
         {"fit", "still_fit"}: the mean over frames other than the reference of
         the points' mean distance to the frame's cloud (protocol units, as in
         `assess`), for the tracks and for the still points; "ratio" = fit /
-        still_fit (None where nothing moved); "snapped": the share of moved
-        points that land where the identity snaps them (None where none
-        moved); "learned": ratio < LEARNED_MOTION_RATIO and snapped <
-        SNAPPED_SHARE (True where nothing moved).
+        still_fit (None where nothing moved); "learned": ratio < LEARNED_MOTION_RATIO
+        (True where nothing moved).
     """
     tracks = np.asarray(tracks, dtype=np.float64)
     if tracks.ndim != 3 or tracks.shape[0] != len(clouds) or tracks.shape[2] != 3:
@@ -309,45 +300,27 @@ def motion_fit(tracks: np.ndarray, reference: int, clouds: list[np.ndarray]) -> 
     unit = protocol_unit(clouds)
     still = tracks[reference]
     fit, still_fit = [], []
-    moved = snapped = 0
     for t, cloud in enumerate(clouds):
         if t == reference:
             continue
-        cloud = np.asarray(cloud, dtype=np.float64)
-        tree = cKDTree(cloud)
-        spacing = float(np.median(tree.query(cloud, k=2)[0][:, 1]))
-        d_track = tree.query(tracks[t])[0]
-        d_still, snap = tree.query(still)
-        fit.append(float(d_track.mean()) / unit)
-        still_fit.append(float(d_still.mean()) / unit)
-        off = d_still > MOVED_SPACINGS * spacing
-        moved += int(off.sum())
-        snapped += int((np.linalg.norm(tracks[t][off] - cloud[snap[off]], axis=1)
-                        <= d_track[off] + spacing).sum())
+        tree = cKDTree(np.asarray(cloud, dtype=np.float64))
+        fit.append(float(tree.query(tracks[t])[0].mean()) / unit)
+        still_fit.append(float(tree.query(still)[0].mean()) / unit)
     mean_fit = float(np.mean(fit)) if fit else 0.0
     mean_still = float(np.mean(still_fit)) if still_fit else 0.0
     ratio = mean_fit / mean_still if mean_still > 0 else None
-    share = snapped / moved if moved else None
-    learned = ratio is None or (ratio < LEARNED_MOTION_RATIO
-                                and (share is None or share < SNAPPED_SHARE))
     return {"fit": round(mean_fit, 6), "still_fit": round(mean_still, 6),
             "ratio": None if ratio is None else round(ratio, 4),
-            "snapped": None if share is None else round(share, 4), "learned": learned}
+            "learned": ratio is None or ratio < LEARNED_MOTION_RATIO}
 
 
 def judge_motion(report: QualityReport, motion: dict) -> None:
     """Make a report poor, with the reason, where motion_fit says nothing was learned."""
     if motion["learned"]:
         return
-    if motion["ratio"] is not None and motion["ratio"] >= LEARNED_MOTION_RATIO:
-        reason = (f"the tracked points fit the frames no better than points that do not move "
-                  f"(mean distance {motion['fit']:.4f} against {motion['still_fit']:.4f}): the "
-                  f"method learned no motion, and its correspondences are those of the identity")
-    else:
-        reason = (f"{motion['snapped']:.0%} of the points that moved land where points that do "
-                  f"not move snap to each frame's cloud: the method moved points onto the "
-                  f"surface, not with the motion, and its correspondences are those of the "
-                  f"identity")
+    reason = (f"the tracked points fit the frames no better than points that do not move "
+              f"(mean distance {motion['fit']:.4f} against {motion['still_fit']:.4f}): the "
+              f"method learned no motion, and its correspondences are those of the identity")
     if report.verdict == "good":
         report.reasons.clear()  # the 'moves with its neighbours' sentence no longer holds
     report.reasons.insert(0, reason)

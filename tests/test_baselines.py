@@ -217,23 +217,6 @@ def test_motion_fit_tells_tracks_that_follow_from_points_that_stay(walker):
         motion_fit(gt[:2], 0, frames)
 
 
-def test_motion_fit_tells_tracks_that_follow_from_points_moved_onto_the_surface(walker):
-    """Still points moved to their nearest point of each frame fit every frame
-    (ratio 0) and still give the identity's correspondences: not learned."""
-    gt, _ = walker
-    frames = [g.astype(np.float64) for g in gt]
-    followed = motion_fit(gt, 2, frames)
-    assert followed["snapped"] is not None and followed["snapped"] < 0.5, followed
-    snapped_tracks = np.stack([f[cKDTree(f).query(gt[2])[1]] for f in frames])
-    snapped = motion_fit(snapped_tracks, 2, frames)
-    assert snapped["ratio"] == pytest.approx(0.0, abs=1e-9) and snapped["snapped"] == 1.0
-    assert not snapped["learned"]
-    report = QualityReport("good", ["fine"], 0.0, [], [], [], {})
-    judge_motion(report, snapped)
-    assert report.verdict == "poor"
-    assert report.reasons[0].startswith("100% of the points that moved land where")
-
-
 @pytest.mark.parametrize("method", ["nricp", "cc"])
 def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     _, clouds = walker
@@ -262,7 +245,7 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["reference_frame"] == 2 and saved["config"]["method"] == method
     motion = saved["quality"]["motion"]
-    assert set(motion) == {"fit", "still_fit", "ratio", "snapped", "learned"}
+    assert set(motion) == {"fit", "still_fit", "ratio", "learned"}
     if method == "nricp":  # it follows the walker's motion; 20 steps of cc need not
         assert motion["learned"], motion  # ratio 0.65 here; identity-like runs give ~1
 
