@@ -4,9 +4,9 @@ Cycle-Consistent Deformation for Shape Matching", SGP 2019).
 A network deforms the points of one frame towards another: a PointNet encodes
 each frame into a code, and an MLP maps (point, source code, target code) to a
 displacement. The point enters through random Fourier features (Tancik et al.,
-NeurIPS 2020): given as its 3 coordinates beside 512 code entries, it moved
-the first layer's units too little for the field to differ between a leg and
-the body, and the network learned one motion for the whole frame.
+NeurIPS 2020): as 3 coordinates beside 512 code entries, it moves the first
+layer's units too little for the field to differ between a leg and the body,
+and the network learns one motion for the whole frame.
 
 It is trained on the sequence's own frames, over random frame triplets
 (A, B, C), with
