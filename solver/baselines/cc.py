@@ -42,6 +42,10 @@ from solver.optimize import Cancelled
 # the decoder can tell the frames of one sequence apart from the first step:
 # PointNet's codes of one sequence's frames differ by about 2e-4 (walking_cat).
 OFFSET_STD = 0.1
+# The decoder's units leak (slope 0.01 below zero): with plain ReLUs, every
+# unit of the last hidden layer died within 300 steps on ama_crane, and the
+# field was one translation a frame.
+LEAK = 0.01
 
 
 def fourier_features(points: torch.Tensor, frequencies: torch.Tensor) -> torch.Tensor:
@@ -74,7 +78,7 @@ class DeformationNet(nn.Module):
         layers: list[nn.Module] = []
         last = 3 + 2 * n_fourier + 2 * code_size
         for width in decoder_widths:
-            layers += [nn.Linear(last, width), nn.ReLU()]
+            layers += [nn.Linear(last, width), nn.LeakyReLU(LEAK)]
             last = width
         out = nn.Linear(last, 3)
         nn.init.zeros_(out.weight)  # start from the identity deformation
