@@ -39,7 +39,9 @@ from dataclasses import dataclass
 from solver.config import SolverConfig, decoder_parameters, effective_iterations, has_surface
 
 FLOAT = 4  # bytes
-RUNTIME_BYTES = 390 * 1024**2  # the process before it reads its input (torch, numpy, ...)
+# The process before it reads its input (torch, numpy, ...): 410 MiB covers the
+# AVX-512 EPYC (EPYC-BF16), where a TINY run peaked 7 MB above a 390 MiB estimate.
+RUNTIME_BYTES = 410 * 1024**2
 FRAME_BYTES = 3 * 1024**2 // 2  # measured a frame, not one array's (fitted, as below)
 INPUT_COPIES = 10.0  # the kept clouds, normalised and aligned, their k-d trees
 DECODER_COPIES = 1.5  # fitted (bench/budget.py), like every count of copies here
