@@ -161,14 +161,9 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
                                                         seed=args.seed)).match
     elif method == "cc":
         from solver.baselines.cc import CCTrainer
-        from solver.config import make_config
         from solver.optimize import resolve_device
 
-        overrides = {"seed": args.seed}
-        if args.cc_iterations is not None:
-            overrides["schedule.iterations"] = args.cc_iterations
-        config = make_config("cc", overrides=overrides)
-        trainer = CCTrainer(clouds, config, resolve_device(args.device))
+        trainer = CCTrainer(clouds, cc_config(args), resolve_device(args.device))
         trainer.run()
         match = trainer.match
     elif method == "identity":
@@ -179,19 +174,20 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
     return evaluate_matches(match, gt, n_pairs=args.pairs, seed=args.seed).as_dict()
 
 
-def cc_steps(args) -> int:
-    """CC's steps: --cc-iterations, else the method's default."""
+def cc_config(args):
+    """CC's configuration: the method's, with --seed and --cc-iterations where given."""
     from solver.config import make_config
 
+    overrides = {"seed": args.seed}
     if args.cc_iterations is not None:
-        return args.cc_iterations
-    return make_config("cc").schedule.iterations
+        overrides["schedule.iterations"] = args.cc_iterations
+    return make_config("cc", overrides=overrides)
 
 
 def label(method: str, args) -> str:
     return {"our": f"our ({args.preset})", "atlasnet": f"AtlasNet ({args.preset})",
             "dsr": f"DSR ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
-            "cc": f"CC {cc_steps(args)} it", "cpd": "CPD (rustcpd)",
+            "cc": f"CC {cc_config(args).schedule.iterations} it", "cpd": "CPD (rustcpd)",
             "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
             "identity": "identity (no motion)"}[method]
 

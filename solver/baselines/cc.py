@@ -96,8 +96,7 @@ class DeformationNet(nn.Module):
                 target: torch.Tensor) -> torch.Tensor:
         n = points.shape[1]
         codes = torch.cat([source, target], dim=1).unsqueeze(1).expand(-1, n, -1)
-        where = (fourier_features(points, self.frequencies) if self.frequencies.shape[1]
-                 else points)
+        where = fourier_features(points, self.frequencies)  # the points alone for F = 0
         return points + self.decoder(torch.cat([where, codes], dim=2))
 
 
