@@ -163,7 +163,7 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
         from solver.baselines.cc import CCTrainer
         from solver.optimize import resolve_device
 
-        trainer = CCTrainer(clouds, cc_config(args), resolve_device(args.device))
+        trainer = CCTrainer(clouds, cc_config(args, len(clouds)), resolve_device(args.device))
         trainer.run()
         match = trainer.match
     elif method == "identity":
@@ -174,26 +174,30 @@ def pairwise_scores(method: str, gt, clouds, args) -> dict:
     return evaluate_matches(match, gt, n_pairs=args.pairs, seed=args.seed).as_dict()
 
 
-def cc_config(args):
-    """CC's configuration: the method's, with --seed and --cc-iterations where given."""
-    from solver.config import make_config
+def cc_config(args, n_frames: int):
+    """CC's configuration for n_frames frames: the method's, its steps resolved
+    as the service resolves them (steps per frame on long sequences), with --seed
+    and --cc-iterations (exactly that many steps) where given."""
+    from solver.config import effective_iterations, make_config
 
     overrides = {"seed": args.seed}
     if args.cc_iterations is not None:
-        overrides["schedule.iterations"] = args.cc_iterations
-    return make_config("cc", overrides=overrides)
+        overrides.update({"schedule.iterations": args.cc_iterations,
+                          "schedule.iterations_per_frame": 0})
+    config = make_config("cc", overrides=overrides)
+    return config.replace({"schedule.iterations": effective_iterations(config, n_frames)})
 
 
-def label(method: str, args) -> str:
+def label(method: str, args, n_frames: int) -> str:
     return {"our": f"our ({args.preset})", "atlasnet": f"AtlasNet ({args.preset})",
             "dsr": f"DSR ({args.preset})", "nricp": f"nrICP {args.nricp_strategy}",
-            "cc": f"CC {cc_config(args).schedule.iterations} it", "cpd": "CPD (rustcpd)",
-            "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
+            "cc": f"CC {cc_config(args, n_frames).schedule.iterations} it",
+            "cpd": "CPD (rustcpd)", "fmaps": "fmaps (pyfmaps)", "icp": "rigid ICP (open3d)",
             "identity": "identity (no motion)"}[method]
 
 
 def run_method(method: str, sequence: str, variant: str, gt, clouds, args) -> dict:
-    row = {"sequence": sequence, "variant": variant, "method": label(method, args)}
+    row = {"sequence": sequence, "variant": variant, "method": label(method, args, len(clouds))}
     started = time.monotonic()
     try:
         scores = (run_atlas(method, gt, clouds, args) if method in ATLAS_METHODS

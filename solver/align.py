@@ -87,6 +87,12 @@ def align_sequence(
     return rotations, translations
 
 
+def largest_turn_degrees(rotations: np.ndarray) -> float:
+    """The largest angle (degrees) of rotations (T, 3, 3)."""
+    cosines = (np.trace(rotations, axis1=1, axis2=2) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cosines, -1, 1))).max())
+
+
 def apply(points: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """points (..., 3) @ R^T + t."""
     return points @ rotation.T + translation

@@ -66,9 +66,17 @@ METHODS: dict[str, Method] = {m.name: m for m in (
                "schedule.learning_rate": (1e-3, "Adam's default"),
                "schedule.iterations": (6000, "about as long as the fast preset's run on a CPU; AUC "
                                          "still rising there (docs/results.md)"),
+               "schedule.iterations_per_frame": (170, "the fast preset's steps per frame on "
+                                                      "long sequences"),
                "sampling.pairs_per_step": (4, "triplets of frames a step"),
                "cc.window": (3, "triplets of nearby frames, far pairs chained: on walking_cat "
-                                "AUC 94.2 at 3,000 steps, against 81.0 for any triplet"),
+                                "AUC 94.2 at 3,000 steps, against 81.0 for any triplet "
+                                "(frequencies of scale 3)"),
+               "cc.hops": (20, "wider windows on long sequences: ama_crane 60.6 at 3,000 steps "
+                               "with a window of 8 or 16 frames, 55.2 with 3"),
+               "cc.prealign": ("auto", "the frames in one pose first where they travel or "
+                                       "turn: ama_crane 55.2 at 3,000 steps against 28.6 for "
+                                       "no motion; not on kangaroo, where it cost 22 points"),
            }),
 )}
 

@@ -91,13 +91,15 @@ def test_nricp_job_end_to_end(server, tmp_path) -> None:
 
 
 def test_a_baseline_that_learns_nothing_says_so(server, tmp_path) -> None:
-    """One CC step leaves every point where it was: the job succeeds, but its
-    quality verdict is poor and its first reason says that no motion was learned
-    (solver.quality.motion_fit); the nricp job of the same sequence learns it."""
+    """One CC step without the pre-alignment leaves every point where it was:
+    the job succeeds, but its quality verdict is poor and its first reason says
+    that no motion was learned (solver.quality.motion_fit); the nricp job of the
+    same sequence learns it."""
     points, _, _ = sample_upload(tmp_path, "walker", n_frames=3, n_points=250)
     with Client(server.url, TOKENS["alice"], retries=2) as alice:
         still = alice.submit(points, method="cc", name="cc, one step",
-                             params={"schedule.iterations": 1, "sampling.points_per_frame": 50,
+                             params={"schedule.iterations": 1, "schedule.iterations_per_frame": 0,
+                                     "cc.prealign": "none", "sampling.points_per_frame": 50,
                                      "model.code_size": 8,
                                      "model.encoder_widths": [8, 16], "model.decoder_widths": [16],
                                      "outputs.eval_points": 200})

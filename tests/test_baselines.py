@@ -14,7 +14,9 @@ from solver.baselines.cc import (
     DeformationNet,
     cc_losses,
     chain,
+    effective_window,
     fourier_features,
+    prealignment,
     random_triplets,
 )
 from solver.baselines.nricp import KnnGraph, NricpMatcher, NricpParams, register, rigid_icp
@@ -116,6 +118,14 @@ def test_chain_steps_through_the_frames_between():
     assert chain(3, 4, 2) == [3, 4]
 
 
+def test_the_window_widens_on_long_sequences_to_bound_the_hops():
+    assert effective_window(3, 20, 35) == 3  # walking_cat: 34 / 20 rounds up to 2
+    assert effective_window(3, 20, 175) == 9  # ama_crane: 174 / 20 rounds up to 9
+    assert effective_window(3, 0, 175) == 3 and effective_window(0, 20, 175) == 0
+    hops = len(chain(0, 174, effective_window(3, 20, 175))) - 1
+    assert hops <= 20
+
+
 def test_deformation_net_starts_as_identity_and_losses_vanish_on_identical_frames():
     torch.manual_seed(0)
     net = DeformationNet(16, (16, 32), (32, 32))
@@ -172,6 +182,43 @@ def _chamfer(p: np.ndarray, q: np.ndarray) -> float:
     return float((cKDTree(q).query(p)[0] ** 2).mean() + (cKDTree(p).query(q)[0] ** 2).mean())
 
 
+def _tiny_cc(**overrides):
+    return make_config("cc", overrides={"sampling.points_per_frame": 300, "model.code_size": 32,
+                                        "model.encoder_widths": (32, 64),
+                                        "model.decoder_widths": (64, 64), **overrides})
+
+
+def test_prealignment_undoes_a_rigid_motion_and_the_untrained_net_puts_it_back(walker):
+    """An untrained CC is the identity in the pre-aligned frames, so its match
+    from a to b is exactly the alignment of a undone in b's pose."""
+    _, clouds = walker
+    turned = [clouds[0] @ _rotation(20.0 * k).T + np.array([0.2 * k, 0.0, 0.0])
+              for k in range(4)]
+    for how in ("rigid", "auto"):
+        trainer = CCTrainer(turned, _tiny_cc(**{"cc.prealign": how}), torch.device("cpu"))
+        assert trainer.prealignment.aligned
+        assert np.abs(trainer.match(0, 3, turned[0]) - turned[3]).max() < 1e-3
+    assert trainer.prealignment.ratio < 0.01  # one shape: aligned, the frames coincide
+    assert trainer.prealignment.note().startswith("frames rigidly pre-aligned")
+    still = CCTrainer(turned, _tiny_cc(**{"cc.prealign": "none"}), torch.device("cpu"))
+    assert not still.prealignment.aligned and still.prealignment.note() is None
+    with pytest.raises(ValueError, match="prealign"):
+        prealignment(clouds, "sideways")
+
+
+def test_auto_prealignment_leaves_frames_that_do_not_move_rigidly(walker):
+    """Draws of one unmoved shape: aligning brings them no closer (ratio near
+    1), so "auto" leaves them, and says why."""
+    _, clouds = walker
+    rng = np.random.default_rng(0)
+    dense = np.concatenate([clouds[0], clouds[0] + rng.normal(0, 0.005, clouds[0].shape)])
+    draws = [dense[rng.choice(len(dense), 500, replace=False)] for _ in range(4)]
+    found = prealignment(draws, "auto")
+    assert not found.aligned and 0.7 < found.ratio < 1.3, found.ratio
+    assert np.allclose(found.rotations, np.eye(3)) and np.allclose(found.translations, 0.0)
+    assert found.note().startswith("frames not pre-aligned")
+
+
 def test_cc_training_learns_the_known_deformations(walker):
     """The walker's frames are known deformations of each other: CC's matches
     must follow them far better than points that stay where they are."""
@@ -223,7 +270,8 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     frames = [(c * 2.0 + 5.0).astype(np.float32) for c in clouds]  # user units
     extra = ({"nricp.source_points": 200, "nricp.strategy": "propagate-deform"}
              if method == "nricp" else
-             {"schedule.iterations": 20, "sampling.points_per_frame": 100, "model.code_size": 16,
+             {"schedule.iterations": 20, "schedule.iterations_per_frame": 10,
+              "sampling.points_per_frame": 100, "model.code_size": 16,
               "model.encoder_widths": (16, 32), "model.decoder_widths": (32,),
               "outputs.log_every": 5})
     config = make_config(method, overrides={"outputs.eval_points": 150, **extra})
@@ -246,7 +294,10 @@ def test_run_reconstruction_dispatches_baselines(tmp_path, walker, method):
     assert saved["reference_frame"] == 2 and saved["config"]["method"] == method
     motion = saved["quality"]["motion"]
     assert set(motion) == {"fit", "still_fit", "ratio", "learned"}
-    if method == "nricp":  # it follows the walker's motion; 20 steps of cc need not
+    if method == "cc":  # 10 steps a frame; whether it pre-aligned, as the run's notes say
+        assert saved["iterations"] == 40 and "40 iterations instead of 20" in saved["notes"][0]
+        assert any(" pre-aligned" in n and "middle frame" in n for n in saved["notes"])
+    if method == "nricp":  # it follows the walker's motion; 40 steps of cc need not
         assert motion["learned"], motion  # ratio 0.65 here; identity-like runs give ~1
 
 

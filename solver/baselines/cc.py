@@ -15,8 +15,11 @@ It is trained on the sequence's own frames, over random frame triplets
   it started (squared distance).
 Correspondence A->B: deform A's points with the (A, B) codes and take the
 nearest points of B (the protocol snaps to B's vertices). With cc.window set
-(3 in the method's defaults), triplets are drawn within that many frames and
-a far pair is chained through the frames between.
+(3 in the method's defaults, wider on long sequences: cc.hops), triplets are
+drawn within that many frames and a far pair is chained through the frames
+between. With cc.prealign, the frames are first moved rigidly into the middle
+frame's pose (solver.align; "auto": where that brings them much closer to
+it), and the deformed points moved back.
 
 Lengths are in normalised units (frame 0's largest bounding-box side is 1).
 Runs on CPU or CUDA (`device`).
@@ -26,12 +29,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from itertools import pairwise
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import nn
 
+from solver.align import align_sequence, largest_turn_degrees
+from solver.align import apply as apply_rigid
+from solver.align import undo as undo_rigid
 from solver.config import SolverConfig
 from solver.losses import chamfer
 from solver.model import PointNetEncoder
@@ -119,6 +127,82 @@ def random_triplets(n_frames: int, count: int, rng: np.random.Generator,
     return out
 
 
+# cc.prealign "auto" aligns the frames rigidly where that brings them, by mean
+# Chamfer distance to the middle frame, below this share of their unaligned
+# distance. It brought ama_crane, elastic_cow, dance and chicken_crossing to
+# 0.04-0.23, walking_cat and kangaroo to 0.96-1.01; on kangaroo, whose motion
+# has no rigid part, the alignment cost CC 22 AUC points (54.47 against 76.86).
+AUTO_ALIGN_RATIO = 0.5
+
+
+@dataclass(frozen=True)
+class Prealignment:
+    """How the frames are moved before training: frame k is trained on as
+    frames[k] @ rotations[k]^T + translations[k] (solver.align.apply)."""
+
+    rotations: np.ndarray  # (T, 3, 3)
+    translations: np.ndarray  # (T, 3), normalised units
+    aligned: bool
+    ratio: float | None = None  # "auto": distance to the middle frame, aligned / unaligned
+
+    def note(self) -> str | None:
+        """One line for the run's notes, or None where nothing was tried."""
+        why = "" if self.ratio is None else (
+            f"; that brings them to {self.ratio:.2f} of their Chamfer distance to the middle "
+            f"frame")
+        if self.aligned:
+            return (f"frames rigidly pre-aligned to the middle frame before training (largest "
+                    f"turn {largest_turn_degrees(self.rotations):.0f} degrees{why})")
+        if self.ratio is not None:
+            return (f"frames not pre-aligned: a rigid alignment brings them only to "
+                    f"{self.ratio:.2f} of their Chamfer distance to the middle frame (auto "
+                    f"aligns below {AUTO_ALIGN_RATIO})")
+        return None
+
+
+def distance_to_middle(frames: list[np.ndarray], rotations: np.ndarray,
+                       translations: np.ndarray, points: int = 2000, seed: int = 0) -> float:
+    """Mean symmetric Chamfer distance (normalised units, not squared) between
+    each frame (N_k, 3), moved by (rotations (T, 3, 3), translations (T, 3)),
+    and the moved middle frame, on `points` random points of each frame."""
+    rng = np.random.default_rng(seed)
+    moved = [apply_rigid(f[rng.choice(len(f), min(points, len(f)), replace=False)], r, t)
+             for f, r, t in zip(frames, rotations, translations, strict=True)]
+    middle = moved[len(moved) // 2]
+    tree = cKDTree(middle)
+    return float(np.mean([tree.query(m)[0].mean() + cKDTree(m).query(middle)[0].mean()
+                          for m in moved]))
+
+
+def prealignment(frames: list[np.ndarray], how: str, seed: int = 0) -> Prealignment:
+    """How frames (T arrays (N_k, 3)) are moved before training: not at all
+    (how="none"), into the middle frame's pose by chained rigid ICPs ("rigid",
+    solver.align), or rigidly where that brings the frames below
+    AUTO_ALIGN_RATIO of their distance to the middle frame ("auto")."""
+    if how not in ("none", "rigid", "auto"):
+        raise ValueError(f"prealign is none, rigid or auto, not {how!r}")
+    n = len(frames)
+    still = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    if how == "none":
+        return Prealignment(*still, aligned=False)
+    rotations, translations = align_sequence(frames, seed=seed)
+    if how == "rigid":
+        return Prealignment(rotations, translations, aligned=True)
+    ratio = (distance_to_middle(frames, rotations, translations, seed=seed)
+             / max(distance_to_middle(frames, *still, seed=seed), 1e-12))
+    if ratio < AUTO_ALIGN_RATIO:
+        return Prealignment(rotations, translations, aligned=True, ratio=ratio)
+    return Prealignment(*still, aligned=False, ratio=ratio)
+
+
+def effective_window(window: int, hops: int, n_frames: int) -> int:
+    """The window a run on n_frames frames trains with: `window`, widened to
+    ceil((n_frames - 1) / hops) where hops > 0 and that is wider; 0 stays 0 (any triplet)."""
+    if window <= 0 or hops <= 0:
+        return window
+    return max(window, -(-(n_frames - 1) // hops))
+
+
 def chain(a: int, b: int, hop: int) -> list[int]:
     """Frames from a to b (both included) in steps of at most hop frames (0: one step)."""
     if hop <= 0 or abs(b - a) <= hop:
@@ -160,7 +244,11 @@ class CCTrainer:
         if len(frames) < 2:
             raise ValueError("cc needs at least 2 frames")
         self.config, self.device = config, device
-        self.frames = [torch.as_tensor(f, dtype=torch.float32, device=device) for f in frames]
+        self.prealignment = prealignment(frames, config.cc.prealign, config.seed)
+        self.rotations = self.prealignment.rotations
+        self.translations = self.prealignment.translations
+        self.frames = [torch.as_tensor(apply_rigid(f, r, t), dtype=torch.float32, device=device)
+                       for f, r, t in zip(frames, self.rotations, self.translations, strict=True)]
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
         model = config.model
@@ -170,6 +258,7 @@ class CCTrainer:
                                   fourier_scale=config.cc.fourier_scale).to(device)
         self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.schedule.learning_rate)
         self.neighbours = FrameNeighbours(self.frames) if config.sampling.dense_nearest else None
+        self.window = effective_window(config.cc.window, config.cc.hops, len(frames))
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self._codes: torch.Tensor | None = None
@@ -189,7 +278,7 @@ class CCTrainer:
         for group in self.optimiser.param_groups:
             group["lr"] = self.learning_rate(self.iteration)
         triplets = random_triplets(len(self.frames), self.config.sampling.pairs_per_step, self.rng,
-                                   self.config.cc.window)
+                                   self.window)
         x = torch.stack([torch.stack([self._draw(int(f)) for f in t]) for t in triplets])
         ids = torch.as_tensor(triplets, dtype=torch.int64, device=self.device)
         losses = cc_losses(self.net, x, ids, self.config.cc.alpha_cycle, self.neighbours)
@@ -232,18 +321,21 @@ class CCTrainer:
     @torch.no_grad()
     def deform(self, a: int, b: int, points: np.ndarray, chunk: int = 20_000) -> np.ndarray:
         """points (Q, 3) of frame a deformed towards frame b: (Q, 3) float64.
-        With cc_window set, through the frames between, at most that many frames
-        a step (the pairs it was trained on)."""
+        With a window, through the frames between, at most `window` frames a
+        step (the pairs it was trained on)."""
         codes = self.codes()
         out = []
-        pts = torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device)
-        frames = chain(a, b, self.config.cc.window)
+        moved = apply_rigid(np.asarray(points, dtype=np.float64), self.rotations[a],
+                            self.translations[a])
+        pts = torch.as_tensor(moved, dtype=torch.float32, device=self.device)
+        frames = chain(a, b, self.window)
         for lo in range(0, len(pts), chunk):
             part = pts[lo:lo + chunk].unsqueeze(0)
             for s, t in pairwise(frames):
                 part = self.net(part, codes[s:s + 1], codes[t:t + 1])
             out.append(part[0])
-        return torch.cat(out).double().cpu().numpy()
+        return undo_rigid(torch.cat(out).double().cpu().numpy(), self.rotations[b],
+                          self.translations[b])
 
     def match(self, a: int, b: int, points_a: np.ndarray) -> np.ndarray:
         """Where points_a (Q, 3) of frame a land in frame b (the protocol's `match`)."""

@@ -191,10 +191,17 @@ class CcSection(Section):
                               le=1e6)
     window: Int = knob(0, "triplets within this many frames, far pairs chained (0: any "
                        "triplet)", ge=0, le=100_000)
+    hops: Int = knob(0, "with a window, the first and last frames are at most this many chained "
+                     "steps apart: the window widens to (frames - 1) / hops, rounded up, where "
+                     "that is wider (0: the window as given)", ge=0, le=100_000)
     fourier_features: Int = knob(64, "random Fourier features of each point the deformation "
                                  "network sees (0: its coordinates only)", ge=0, le=1024)
     fourier_scale: Float = knob(1.5, "standard deviation of their frequencies, cycles per "
                                 "normalised unit (frame 0's largest side)", gt=0, le=1000)
+    prealign: Literal["none", "rigid", "auto"] = knob(
+        "none", "before training, move the frames rigidly into the middle frame's pose "
+        "(solver.align; deformed points are moved back): rigid, none, or auto (rigid where "
+        "that brings the frames below half their Chamfer distance to the middle frame)")
 
 
 class InputSection(Section):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from solver.align import align_sequence
+from solver.align import align_sequence, largest_turn_degrees
 from solver.align import apply as apply_rigid
 from solver.config import SolverConfig, effective_iterations, effective_window_end
 from solver.optimize import normalise_frames, resolve_device, resolve_precision
@@ -73,9 +73,7 @@ def prepare_training(
         rotations, translations = align_sequence(normalised, seed=config.seed)
         normalised = [apply_rigid(f, r, t).astype(np.float32)
                       for f, r, t in zip(normalised, rotations, translations, strict=True)]
-        angle = np.degrees(np.arccos(np.clip((np.trace(rotations, axis1=1, axis2=2) - 1) / 2,
-                                             -1, 1))).max()
         notes.append(f"frames rigidly pre-aligned to the middle frame (largest turn "
-                     f"{angle:.0f} degrees)")
+                     f"{largest_turn_degrees(rotations):.0f} degrees)")
     return PreparedInput(config, dev, frames, normalised, centre, scale, rotations,
                          translations, notes)

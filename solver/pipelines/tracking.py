@@ -32,7 +32,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from solver.baselines.nricp import NricpMatcher, NricpParams
-from solver.config import SolverConfig
+from solver.config import SolverConfig, effective_iterations
 from solver.optimize import Cancelled, normalise_frames, resolve_device
 from solver.outputs import Progress, run_facts, save_npz, subsample, write_report
 from solver.quality import assess, judge_motion, motion_fit, settings_from
@@ -86,6 +86,13 @@ def run_tracking(
     frames, notes = subsample(frames, config.input.max_points, rng)
     ref = reference_index(config, len(frames))
     normalised, centre, scale = normalise_frames(frames)
+    if config.method == "cc":
+        steps = effective_iterations(config, len(frames))
+        if steps != config.schedule.iterations:
+            notes.append(f"{steps} iterations instead of {config.schedule.iterations}: "
+                         f"{config.schedule.iterations_per_frame} per frame for {len(frames)} "
+                         f"frames")
+            config = config.replace({"schedule.iterations": steps})
     total = len(frames) + (config.schedule.iterations if config.method == "cc" else 0)
 
     def report(stage: str, done: int, losses: dict[str, float] | None = None) -> None:
@@ -113,6 +120,8 @@ def run_tracking(
         dev = str(torch_device)
         threads = torch.get_num_threads()
         trainer = CCTrainer(normalised, config, torch_device)
+        if (note := trainer.prealignment.note()) is not None:
+            notes.append(note)
         trainer.run(on_log=lambda it, losses: report("optimising", it, losses),
                     should_stop=should_stop)
         history, iterations, match = trainer.history, trainer.iteration, trainer.match
