@@ -76,7 +76,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
                                "with a window of 8 or 16 frames, 55.2 with 3"),
                "cc.prealign": ("auto", "the frames in one pose first where they travel or "
                                        "turn: ama_crane 55.2 at 3,000 steps against 28.6 for "
-                                       "no motion; not on kangaroo, where it cost 22 points"),
+                                       "no motion; not on kangaroo, where it cost 23 points"),
            }),
 )}
 

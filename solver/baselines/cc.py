@@ -129,9 +129,10 @@ def random_triplets(n_frames: int, count: int, rng: np.random.Generator,
 
 # cc.prealign "auto" aligns the frames rigidly where that brings them, by mean
 # Chamfer distance to the middle frame, below this share of their unaligned
-# distance. It brought ama_crane, elastic_cow, dance and chicken_crossing to
-# 0.04-0.23, walking_cat and kangaroo to 0.96-1.01; on kangaroo, whose motion
-# has no rigid part, the alignment cost CC 22 AUC points (54.47 against 76.86).
+# distance. It brought ama_crane, elastic_cow, dance, chicken_crossing and the
+# rotated cat to 0.04-0.26, walking_cat and kangaroo to 0.98-1.01; on kangaroo,
+# whose motion has no rigid part, the alignment cost CC 23 AUC points (54.47
+# against 77.75).
 AUTO_ALIGN_RATIO = 0.5
 
 
