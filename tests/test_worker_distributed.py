@@ -108,9 +108,16 @@ def test_killed_worker_job_completes_from_checkpoint(cluster, tmp_path) -> None:
         assert done["quality"]["weak_frames"] == report["quality"]["weak_frames"]
         resumed = [n for n in report["notes"] if n.startswith("resumed from iteration")]
         assert resumed, report["notes"]
-        # The checkpoint (every 0.5 s) runs ahead of the reported iteration (written
-        # at most every progress_every_s) by however many steps a second holds.
-        assert 0 < int(resumed[0].split()[-1]) < total
+        # It resumed from a recent checkpoint: the checkpoint (every 0.5 s) and the
+        # reported iteration (every 0.3 s, TCSR_PROGRESS_EVERY_S) lie at most the
+        # steps of those intervals apart, at the first worker's pace (twice, as slack).
+        resumed_at = int(resumed[0].split()[-1])
+        before = [h for h in done["loss_history"] if 0 < h["iteration"] <= resumed_at]
+        assert before, done["loss_history"][:3]
+        pace = before[-1]["iteration"] / max(before[-1]["elapsed_s"], 1e-3)  # steps a second
+        assert 0 < resumed_at < total
+        assert abs(resumed_at - at_kill["iteration"]) <= 2 * pace * (0.5 + 0.3) + 10, (
+            resumed_at, at_kill["iteration"], pace)
         assert len(c.assets(jid)) >= 3 + 5
         job_dir = cluster["root"] / "shared" / "jobs" / jid
         assert not list(job_dir.rglob(".part-*")), "half-written files left behind"
