@@ -178,14 +178,13 @@ def cc_config(args, n_frames: int):
     """CC's configuration for n_frames frames: the method's, its steps resolved
     as the service resolves them (steps per frame on long sequences), with --seed
     and --cc-iterations (exactly that many steps) where given."""
-    from solver.config import effective_iterations, make_config
+    from solver.config import make_config, with_effective_iterations
 
     overrides = {"seed": args.seed}
     if args.cc_iterations is not None:
         overrides.update({"schedule.iterations": args.cc_iterations,
                           "schedule.iterations_per_frame": 0})
-    config = make_config("cc", overrides=overrides)
-    return config.replace({"schedule.iterations": effective_iterations(config, n_frames)})
+    return with_effective_iterations(make_config("cc", overrides=overrides), n_frames)[0]
 
 
 def label(method: str, args, n_frames: int) -> str:

@@ -161,14 +161,13 @@ class Prealignment:
         return None
 
 
-def distance_to_middle(frames: list[np.ndarray], rotations: np.ndarray,
-                       translations: np.ndarray, points: int = 2000, seed: int = 0) -> float:
+def distance_to_middle(samples: list[np.ndarray], rotations: np.ndarray,
+                       translations: np.ndarray) -> float:
     """Mean symmetric Chamfer distance (normalised units, not squared) between
-    each frame (N_k, 3), moved by (rotations (T, 3, 3), translations (T, 3)),
-    and the moved middle frame, on `points` random points of each frame."""
-    rng = np.random.default_rng(seed)
-    moved = [apply_rigid(f[rng.choice(len(f), min(points, len(f)), replace=False)], r, t)
-             for f, r, t in zip(frames, rotations, translations, strict=True)]
+    each frame's sample (M_k, 3), moved by (rotations (T, 3, 3), translations
+    (T, 3)), and the moved middle frame's."""
+    moved = [apply_rigid(f, r, t) for f, r, t in zip(samples, rotations, translations,
+                                                     strict=True)]
     middle = moved[len(moved) // 2]
     tree = cKDTree(middle)
     return float(np.mean([tree.query(m)[0].mean() + cKDTree(m).query(middle)[0].mean()
@@ -189,8 +188,10 @@ def prealignment(frames: list[np.ndarray], how: str, seed: int = 0) -> Prealignm
     rotations, translations = align_sequence(frames, seed=seed)
     if how == "rigid":
         return Prealignment(rotations, translations, aligned=True)
-    ratio = (distance_to_middle(frames, rotations, translations, seed=seed)
-             / max(distance_to_middle(frames, *still, seed=seed), 1e-12))
+    rng = np.random.default_rng(seed)  # 2,000 points a frame
+    samples = [f[rng.choice(len(f), min(2000, len(f)), replace=False)] for f in frames]
+    ratio = (distance_to_middle(samples, rotations, translations)
+             / max(distance_to_middle(samples, *still), 1e-12))
     if ratio < AUTO_ALIGN_RATIO:
         return Prealignment(rotations, translations, aligned=True, ratio=ratio)
     return Prealignment(*still, aligned=False, ratio=ratio)
@@ -246,10 +247,9 @@ class CCTrainer:
             raise ValueError("cc needs at least 2 frames")
         self.config, self.device = config, device
         self.prealignment = prealignment(frames, config.cc.prealign, config.seed)
-        self.rotations = self.prealignment.rotations
-        self.translations = self.prealignment.translations
+        moves = zip(self.prealignment.rotations, self.prealignment.translations, strict=True)
         self.frames = [torch.as_tensor(apply_rigid(f, r, t), dtype=torch.float32, device=device)
-                       for f, r, t in zip(frames, self.rotations, self.translations, strict=True)]
+                       for f, (r, t) in zip(frames, moves, strict=True)]
         torch.manual_seed(config.seed)
         self.rng = np.random.default_rng(config.seed)
         model = config.model
@@ -326,8 +326,8 @@ class CCTrainer:
         step (the pairs it was trained on)."""
         codes = self.codes()
         out = []
-        moved = apply_rigid(np.asarray(points, dtype=np.float64), self.rotations[a],
-                            self.translations[a])
+        rotations, translations = self.prealignment.rotations, self.prealignment.translations
+        moved = apply_rigid(np.asarray(points, dtype=np.float64), rotations[a], translations[a])
         pts = torch.as_tensor(moved, dtype=torch.float32, device=self.device)
         frames = chain(a, b, self.window)
         for lo in range(0, len(pts), chunk):
@@ -335,8 +335,7 @@ class CCTrainer:
             for s, t in pairwise(frames):
                 part = self.net(part, codes[s:s + 1], codes[t:t + 1])
             out.append(part[0])
-        return undo_rigid(torch.cat(out).double().cpu().numpy(), self.rotations[b],
-                          self.translations[b])
+        return undo_rigid(torch.cat(out).double().cpu().numpy(), rotations[b], translations[b])
 
     def match(self, a: int, b: int, points_a: np.ndarray) -> np.ndarray:
         """Where points_a (Q, 3) of frame a land in frame b (the protocol's `match`)."""

@@ -238,6 +238,18 @@ def effective_iterations(config: SolverConfig, n_frames: int) -> int:
     return min(max(s.iterations, s.iterations_per_frame * n_frames), 10_000_000)
 
 
+def with_effective_iterations(config: SolverConfig, n_frames: int
+                              ) -> tuple[SolverConfig, str | None]:
+    """config with schedule.iterations set to `effective_iterations`, and a note
+    for the run's report where that changed the step count (else None)."""
+    steps = effective_iterations(config, n_frames)
+    if steps == config.schedule.iterations:
+        return config, None
+    note = (f"{steps} iterations instead of {config.schedule.iterations}: at least "
+            f"{config.schedule.iterations_per_frame} per frame for {n_frames} frames")
+    return config.replace({"schedule.iterations": steps}), note
+
+
 def total_steps(config: SolverConfig, n_frames: int) -> int:
     """All the steps a run on n_frames frames reports (`Progress.total`): the
     training's `effective_iterations`, then the refinement's for atlas methods."""

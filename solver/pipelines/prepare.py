@@ -9,7 +9,7 @@ import torch
 
 from solver.align import align_sequence, largest_turn_degrees
 from solver.align import apply as apply_rigid
-from solver.config import SolverConfig, effective_iterations, effective_window_end
+from solver.config import SolverConfig, effective_window_end, with_effective_iterations
 from solver.optimize import normalise_frames, resolve_device, resolve_precision
 from solver.outputs import subsample
 
@@ -54,11 +54,8 @@ def prepare_training(
     if precision != config.schedule.precision:
         notes.append(f"precision {config.schedule.precision}: {precision} on this {dev.type}")
         config = config.replace({"schedule.precision": precision})
-    steps = effective_iterations(config, len(frames))
-    if steps != config.schedule.iterations:
-        notes.append(f"{steps} iterations instead of {config.schedule.iterations}: at least "
-                     f"{config.schedule.iterations_per_frame} per frame for {len(frames)} frames")
-        config = config.replace({"schedule.iterations": steps})
+    config, steps_note = with_effective_iterations(config, len(frames))
+    notes += [steps_note] if steps_note else []
     window_end = effective_window_end(config, len(frames))
     if window_end != config.progressive.end:
         notes.append(f"the window covers all {len(frames)} frames at {window_end:.1%} of the "

@@ -32,7 +32,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from solver.baselines.nricp import NricpMatcher, NricpParams
-from solver.config import SolverConfig, effective_iterations
+from solver.config import SolverConfig, with_effective_iterations
 from solver.optimize import Cancelled, normalise_frames, resolve_device
 from solver.outputs import Progress, run_facts, save_npz, subsample, write_report
 from solver.quality import assess, judge_motion, motion_fit, settings_from
@@ -87,12 +87,8 @@ def run_tracking(
     ref = reference_index(config, len(frames))
     normalised, centre, scale = normalise_frames(frames)
     if config.method == "cc":
-        steps = effective_iterations(config, len(frames))
-        if steps != config.schedule.iterations:
-            notes.append(f"{steps} iterations instead of {config.schedule.iterations}: "
-                         f"{config.schedule.iterations_per_frame} per frame for {len(frames)} "
-                         f"frames")
-            config = config.replace({"schedule.iterations": steps})
+        config, steps_note = with_effective_iterations(config, len(frames))
+        notes += [steps_note] if steps_note else []
     total = len(frames) + (config.schedule.iterations if config.method == "cc" else 0)
 
     def report(stage: str, done: int, losses: dict[str, float] | None = None) -> None:
