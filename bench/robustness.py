@@ -45,11 +45,7 @@ BROKEN = 0.01  # a run with more gross matches than this is broken
 
 def judge(folder: Path, settings: QualitySettings) -> tuple[str, float]:
     """The quality report's verdict and score of the trained atlas (what
-    recovery decides by), from report.json or recomputed from the folder."""
-    report = json.loads((folder / "report.json").read_text())
-    attempts = (report.get("quality") or {}).get("attempts")
-    if attempts:
-        return attempts[0]["verdict"], attempts[0]["strain"]
+    recovery decides by), recomputed from the folder with today's report."""
     from solver.correspondence import sample_frames
 
     with np.load(folder / "reconstruction.npz") as rec:

@@ -9,12 +9,15 @@ watches the seams:
 
 - the seam neighbours of a sample point m are the K sample points of *other*
   patches within `seam_radius` of it in the middle frame (3 sample spacings
-  where the sample is sparse);
+  where the sample is sparse) and in at least `seam_persistence` of all
+  frames: a hand that touches the hip in the middle frame is not its seam;
 - the seam strain of m in frame t is the median over those neighbours n of
   | |x_t(m) - x_t(n)| - d*(m, n) |, with d*(m, n) the median over frames of
   that distance: two points a few millimetres apart on the skin stay about
   that far apart in every frame, unless one of their patches slid;
-- a frame's score is the 99th percentile of its points' strain; a frame is
+- a frame's score is the 99th percentile of its points' strain (of a refined
+  result, the larger of the refined and the trained atlas's: the refinement
+  pulls the seams together and leaves a slid patch where it is); a frame is
   weak (check) or broken (poor) above `frame_check` / `frame_poor`, and the
   run's verdict is its worst frame's.
 
@@ -45,6 +48,8 @@ class QualitySettings:
     """How the report measures and judges (protocol units, see above).
 
     seam_neighbours, seam_radius: K and the radius of the seam neighbourhoods.
+    seam_persistence: the share of the frames in which a seam neighbour must
+        lie within the radius too (a contact of one moment is not a seam).
     frame_check, frame_poor: a frame's 99th-percentile seam strain from which
         it is weak / broken.
     coverage_distance: an input point farther than this plus 3 times the
@@ -55,6 +60,7 @@ class QualitySettings:
 
     seam_neighbours: int = 8
     seam_radius: float = 0.05
+    seam_persistence: float = 0.25
     frame_check: float = 0.10
     frame_poor: float = 0.13
     coverage_distance: float = 0.03
@@ -66,22 +72,31 @@ def settings_from(section: QualitySection) -> QualitySettings:
     return QualitySettings(frame_check=section.strain_check, frame_poor=section.strain_poor)
 
 
-def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Each point's nearest points of other patches within radius (or 3
-    times the sample's median spacing, where that is larger).
+def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float,
+                    persistence: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's nearest points of other patches (in the middle frame)
+    within radius there and in at least `persistence` of the frames; the
+    radius is at least 3 times the middle frame's median sample spacing.
 
     Args:
-        points: (M, 3) one frame's sample; patch: (M,) their patch indices.
+        points: (T, M, 3) the sample, row m the same material point in every
+            frame; patch: (M,) their patch indices.
     Returns:
         neighbours (M, count) int64 (0 where missing) and valid (M, count) bool.
     """
-    probe = min(len(points), 8 * count)
-    tree = cKDTree(points)
-    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
+    middle = points[len(points) // 2]
+    probe = min(len(middle), 8 * count)
+    tree = cKDTree(middle)
+    spacing = float(np.median(tree.query(middle, k=2)[0][:, 1]))
     radius = max(radius, 3 * spacing)  # a sparse sample still finds its seams
-    dist, idx = tree.query(points, k=probe)
+    dist, idx = tree.query(middle, k=probe)
     ok = (patch[idx] != patch[:, None]) & (dist < radius)
+    if persistence > 0:
+        step = max(1, 2_000_000 // (len(points) * probe))  # (T, step, probe) distances at once
+        for lo in range(0, len(middle), step):
+            rows = slice(lo, lo + step)
+            apart = np.linalg.norm(points[:, rows, None, :] - points[:, idx[rows], :], axis=3)
+            ok[rows] &= np.quantile(apart, persistence, axis=0) < radius
     order = np.argsort(~ok, axis=1, kind="stable")[:, :count]
     neighbours = np.take_along_axis(idx, order, axis=1)
     valid = np.take_along_axis(ok, order, axis=1)
@@ -99,9 +114,8 @@ def seam_strain(points: np.ndarray, patch: np.ndarray, unit: float,
         unit: the length that is 1 in protocol units.
     """
     points = np.asarray(points, dtype=np.float64) / unit
-    middle = len(points) // 2
-    neighbours, valid = seam_neighbours(points[middle], np.asarray(patch),
-                                        settings.seam_neighbours, settings.seam_radius)
+    neighbours, valid = seam_neighbours(points, np.asarray(patch), settings.seam_neighbours,
+                                        settings.seam_radius, settings.seam_persistence)
     measured = valid.any(axis=1)
     strain = np.zeros(points.shape[:2], dtype=np.float32)
     if not measured.any():
@@ -165,6 +179,7 @@ def assess(
     surface: list[np.ndarray] | None = None,
     patch_ok: np.ndarray | None = None,
     settings: QualitySettings | None = None,
+    trained: np.ndarray | None = None,
 ) -> tuple[QualityReport, np.ndarray, np.ndarray]:
     """Judge a reconstruction from its own outputs and its input.
 
@@ -177,6 +192,10 @@ def assess(
             (a few times the clouds' density), for the coverage check; None
             skips it.
         patch_ok: (P,) bool, False for collapsed patches.
+        trained: (T,) the frames' scores of the trained atlas where `points`
+            is its refinement: a frame scores the larger of the two. The
+            refinement pulls the seams together without moving a slid patch
+            back, so its seams alone hide a break.
     Returns:
         The report, the strain (T, M) of every sample point and (M,) whether
         it was measured (has seam neighbours).
@@ -191,6 +210,10 @@ def assess(
     strain, measured = seam_strain(points, patch, unit, settings)
     per_frame = (np.quantile(strain[:, measured], 0.99, axis=1) if measured.any()
                  else np.zeros(len(points)))
+    if trained is not None:
+        if np.shape(trained) != (len(points),):
+            raise ValueError(f"trained must be ({len(points)},), got {np.shape(trained)}")
+        per_frame = np.maximum(per_frame, np.asarray(trained, dtype=np.float64))
 
     uncovered = np.zeros(len(clouds))
     if surface is not None:

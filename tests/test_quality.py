@@ -60,6 +60,20 @@ def test_a_patch_that_slides_in_some_frames_is_flagged_there(sheet) -> None:
     assert strain[np.ix_(frames, np.flatnonzero(seam))].mean() > 5 * strain[:3, seam].mean()
 
 
+def test_a_refined_result_keeps_the_trained_atlass_broken_frames(sheet) -> None:
+    """The refinement pulls slid seams together; the frames that the trained
+    atlas broke stay broken in the result's report."""
+    points, patch, clouds, _ = sheet
+    trained = np.full(len(points), 0.02)
+    trained[[6, 7]] = 0.3
+    report, _, _ = assess(points, patch, clouds, trained=trained)
+    assert report.verdict == "poor" and report.weak_frames == [6, 7]
+    assert report.strain == pytest.approx(0.3) and "frames 6-7" in report.reasons[0]
+    assert assess(points, patch, clouds)[0].verdict == "good"
+    with pytest.raises(ValueError, match="trained must be"):
+        assess(points, patch, clouds, trained=trained[:3])
+
+
 def test_a_hole_in_the_surface_is_reported(sheet) -> None:
     points, patch, clouds, surface = sheet
     # Frame 7's surface lacks the part that patch 5 covers.
@@ -92,6 +106,22 @@ def test_strain_is_a_length_in_protocol_units() -> None:
     # Across the seam the gap grows by 0.1 (x-distance); the median frame is a rest one.
     assert np.all(moved > 0.05) and np.all(moved < 0.101)
     assert np.allclose(strain[[0, 2]], 0)
+
+
+def test_a_contact_of_the_middle_frame_only_is_not_a_seam() -> None:
+    """Two patches that touch only in the middle frame (a hand passing the
+    hip) are not seam neighbours: no strain, where the middle frame's
+    neighbours alone would call the run broken."""
+    xy = np.stack(np.meshgrid(np.linspace(0, 1, 30), np.linspace(0, 0.5, 15)), -1).reshape(-1, 2)
+    flat = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1) * 4.0  # unit 4
+    patch = (xy[:, 0] > 0.5).astype(int)
+    frames = np.stack([flat] * 5)
+    frames[np.ix_([0, 1, 3, 4], np.flatnonzero(patch == 1), [0])] += 1.2  # 0.3 apart but in 2
+    strain, measured = seam_strain(frames, patch, 4.0, QualitySettings(seam_radius=0.06))
+    assert not measured.any() and np.all(strain == 0)
+    strain, measured = seam_strain(frames, patch, 4.0,
+                                   QualitySettings(seam_radius=0.06, seam_persistence=0.0))
+    assert measured.any() and np.all(strain[2, measured] > 0.25)
 
 
 def test_vertex_strain_follows_the_nearest_measured_sample_of_its_patch() -> None:
@@ -140,6 +170,8 @@ def test_a_poor_run_is_trained_again_and_the_best_attempt_kept(tmp_path) -> None
     assert max(p.iteration for p in seen if p.stage == "optimising") == 60
     written = json.loads((tmp_path / "report.json").read_text())
     assert written["quality"]["verdict"] == "poor"
+    # the refined result scores no better than the trained atlas it kept
+    assert written["quality"]["strain"] >= best["strain"]
     assert not (tmp_path / "attempts.json").exists() and not (tmp_path / "best_attempt.pt").exists()
     with np.load(tmp_path / "quality.npz") as q:
         assert q["strain"].shape == (6, 4, 6, 6) and q["strain"].dtype == np.float32

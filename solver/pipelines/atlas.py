@@ -159,9 +159,10 @@ def run_atlas(
             [recon.project(k, normalised[k], patch_ok) for k in range(len(frames))]
         )
 
+    trained = np.array([f["strain"] for f in best.quality.frames]) if refining else None
     quality, strain, measured = assess(points, patch, frames, patch_ok=patch_ok,
                                        surface=_dense_surface(grid, patch_ok),
-                                       settings=settings_from(config.quality))
+                                       settings=settings_from(config.quality), trained=trained)
     per_vertex = vertex_strain(strain, measured, patch, uv, patch_ok, grid.shape[2])
 
     report_progress("writing", total, OPTIMISING_SHARE + 0.04)
