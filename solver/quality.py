@@ -72,6 +72,17 @@ def settings_from(section: QualitySection) -> QualitySettings:
     return QualitySettings(frame_check=section.strain_check, frame_poor=section.strain_poor)
 
 
+def pair_distances(points: np.ndarray, rows: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(T, R, K) float32 distances in every frame of points (T, M, 3) between
+    the sample points `rows` (R,) and their `others` (R, K), a block of frames
+    at a time (memory: T R K floats, not three times that)."""
+    out = np.empty((len(points), len(rows), others.shape[1]), dtype=np.float32)
+    for lo in range(0, len(points), 32):
+        block = points[lo:lo + 32]
+        out[lo:lo + 32] = np.linalg.norm(block[:, rows, None, :] - block[:, others, :], axis=3)
+    return out
+
+
 def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: float,
                     persistence: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Each point's nearest points of other patches (in the middle frame)
@@ -94,8 +105,8 @@ def seam_neighbours(points: np.ndarray, patch: np.ndarray, count: int, radius: f
     if persistence > 0:
         step = max(1, 2_000_000 // (len(points) * probe))  # (T, step, probe) distances at once
         for lo in range(0, len(middle), step):
-            rows = slice(lo, lo + step)
-            apart = np.linalg.norm(points[:, rows, None, :] - points[:, idx[rows], :], axis=3)
+            rows = np.arange(lo, min(lo + step, len(middle)))
+            apart = pair_distances(points, rows, idx[rows])
             ok[rows] &= np.quantile(apart, persistence, axis=0) < radius
     order = np.argsort(~ok, axis=1, kind="stable")[:, :count]
     neighbours = np.take_along_axis(idx, order, axis=1)
@@ -122,12 +133,7 @@ def seam_strain(points: np.ndarray, patch: np.ndarray, unit: float,
         return strain, measured
     rows = np.flatnonzero(measured)
     nb, ok = neighbours[rows], valid[rows]
-    # (T, R, K) distances of each measured point to its seam neighbours, a
-    # block of frames at a time (memory: T R K floats, not three times that).
-    dist = np.empty((len(points), rows.size, nb.shape[1]), dtype=np.float32)
-    for lo in range(0, len(points), 32):
-        block = points[lo:lo + 32]
-        dist[lo:lo + 32] = np.linalg.norm(block[:, rows, None, :] - block[:, nb, :], axis=3)
+    dist = pair_distances(points, rows, nb)
     rest = np.median(dist, axis=0)
     deviation = np.where(ok[None], np.abs(dist - rest[None]), np.nan)
     strain[:, rows] = np.nanmedian(deviation, axis=2)
